@@ -1,0 +1,4 @@
+name: m1
+tiles: SSSLSSSS
+start: [0.0, 0.0, 0.0]   # x (m), y (m), heading (degrees)
+closed: null             # null: detect; true/false: require a lap / an open course

@@ -1,0 +1,4 @@
+name: m2
+tiles: SSSLSSRSSSSRSSLSSS
+start: [0.0, 0.0, 0.0]   # x (m), y (m), heading (degrees)
+closed: null             # null: detect; true/false: require a lap / an open course

@@ -1,0 +1,87 @@
+"""Greedy laps from the start state, their trajectories (SPEC section 6) and lap metrics."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import torch
+
+from ta_torch.domain import TrackDomain
+from ta_torch.learners.base import action_costs, greedy
+from ta_torch.sim import TrackSim
+from ta_torch.track import Track
+
+
+class Controller(Protocol):
+    def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None: ...
+
+    def act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor: ...
+
+
+@dataclass
+class Lap:
+    """One greedy lap: ``states`` has one row more than ``actions``; ``steps`` is None unless finished."""
+
+    track: str
+    policy: str
+    states: list
+    actions: list
+    finished: bool
+
+    @property
+    def steps(self) -> int | None:
+        return len(self.actions) if self.finished else None
+
+    def to_json(self) -> dict:
+        return {"track": self.track, "policy": self.policy, "states": self.states, "actions": self.actions,
+                "finished": self.finished, "steps": self.steps}
+
+    def save(self, path: Path) -> None:
+        from ta_torch.io import atomic_write_text
+
+        atomic_write_text(Path(path), json.dumps(self.to_json()))
+
+
+def drive(track: Track, controller: Controller, policy: str, max_steps: int) -> Lap:
+    """Drive one car greedily from the start state until it finishes or ``max_steps`` pass (a loop over time)."""
+    sim = TrackSim(track)
+    state, tile = sim.start(1)
+    controller.reset(state, tile)
+    states = [[*state[0].tolist(), int(tile[0])]]
+    actions: list[int] = []
+    finished = False
+    for _ in range(max_steps):
+        action = controller.act(state, tile)
+        out = sim.step(state, tile, action)
+        state, tile = out.state, out.tile
+        actions.append(int(action[0]))
+        states.append([*state[0].tolist(), int(tile[0])])
+        if bool(out.finished[0]):
+            finished = True
+            break
+    return Lap(track.tiles, policy, states, actions, finished)
+
+
+class FlatController:
+    """Greedy on the flat baseline's interpolated action costs."""
+
+    def __init__(self, domain: TrackDomain, q: torch.Tensor):
+        self.domain, self.q = domain, q
+
+    def reset(self, state, tile) -> None:
+        return None
+
+    def act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
+        corners = self.domain.locate(state, tile)
+        costs = action_costs(self.q, corners, torch.zeros_like(tile))
+        return greedy(costs, state[:, 3])
+
+
+def regret(steps_hrl: int | None, steps_flat: int | None) -> float | None:
+    """The paper's regret ``(steps_hrl - steps_flat) / steps_hrl``; None unless both laps finished."""
+    if steps_hrl is None or steps_flat is None:
+        return None
+    return (steps_hrl - steps_flat) / steps_hrl

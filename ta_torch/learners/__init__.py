@@ -1,0 +1,73 @@
+"""Low-level learners behind one small interface: ``learner.learn(domain, true_values, log) -> LowLevelResult``.
+
+The Hydra group ``low_level`` builds one of these with ``_target_``; the flat baseline and the options use
+the same instance.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+from ta_torch.learners.base import LowLevelResult, no_log
+from ta_torch.learners.qlearning import q_learning
+from ta_torch.learners.value_iteration import value_iteration
+
+
+class LearnerError(ValueError):
+    pass
+
+
+@dataclass
+class ValueIteration:
+    """Synchronous fitted value iteration over the grid nodes (see ``value_iteration``)."""
+
+    max_sweeps: int = 300
+    tol: float = 1e-3
+    chunk_nodes: int = 16384
+
+    def __post_init__(self):
+        if self.max_sweeps < 1:
+            raise LearnerError(f"low_level.max_sweeps must be >= 1; got {self.max_sweeps}")
+        if not self.tol > 0:
+            raise LearnerError(f"low_level.tol must be > 0; got {self.tol}")
+        if self.chunk_nodes < 1:
+            raise LearnerError(f"low_level.chunk_nodes must be >= 1; got {self.chunk_nodes}")
+
+    def describe(self) -> dict:
+        return {"name": "value_iteration", **asdict(self)}
+
+    def learn(self, domain, true_values: bool = False, log=no_log) -> LowLevelResult:
+        return value_iteration(domain, self.max_sweeps, self.tol, self.chunk_nodes, true_values=true_values, log=log)
+
+
+@dataclass
+class QLearning:
+    """Epsilon-greedy batched Q-learning on interpolated Q-grids (see ``q_learning``)."""
+
+    n_cars: int = 4096
+    n_steps: int = 2000
+    alpha: float = 0.3
+    epsilon_start: float = 0.5
+    epsilon_end: float = 0.05
+    rollout_len: int = 60
+    seed: int = 0
+
+    def __post_init__(self):
+        for key in ("n_cars", "n_steps", "rollout_len"):
+            if getattr(self, key) < 1:
+                raise LearnerError(f"low_level.{key} must be >= 1; got {getattr(self, key)}")
+        if not 0 < self.alpha <= 1:
+            raise LearnerError(f"low_level.alpha must be in (0, 1]; got {self.alpha}")
+        for key in ("epsilon_start", "epsilon_end"):
+            if not 0 <= getattr(self, key) <= 1:
+                raise LearnerError(f"low_level.{key} must be in [0, 1]; got {getattr(self, key)}")
+
+    def describe(self) -> dict:
+        return {"name": "qlearning", **asdict(self)}
+
+    def learn(self, domain, true_values: bool = False, log=no_log) -> LowLevelResult:
+        return q_learning(domain, self.n_cars, self.n_steps, self.alpha, self.epsilon_start, self.epsilon_end,
+                          self.rollout_len, true_values=true_values, seed=self.seed, log=log)
+
+
+__all__ = ["LearnerError", "LowLevelResult", "QLearning", "ValueIteration"]

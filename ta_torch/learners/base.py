@@ -1,0 +1,54 @@
+"""The low-level learners' one small interface: a domain in, value tables at the grid nodes out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+
+from ta_torch.domain import stall_mask
+from ta_torch.grid import Corners, interpolate
+
+# A cost no real path reaches: nodes that cannot reach a terminal, and options cut off at the step limit.
+DEFAULT_CAP = 1.0e4
+
+
+@dataclass
+class LowLevelResult:
+    """What a low-level learner returns.
+
+    Attributes:
+        q: ``(G, M, A)`` float32 action costs at the grid nodes (steps to go plus pseudo-cost); the policy of
+            goal g is greedy on the interpolated ``q[g]``.
+        v_true: ``(G, M)`` float32 true cost (expected steps to terminate) of each goal's greedy policy, or
+            ``None`` where it equals the policy's own value (the flat baseline: no pseudo-reward).
+        stats: counters for reports (sweeps or updates, car steps, ...).
+    """
+
+    q: torch.Tensor
+    v_true: torch.Tensor | None
+    stats: dict = field(default_factory=dict)
+
+
+Logger = Callable[[str, float, int], None]
+
+
+def no_log(tag: str, value: float, step: int) -> None:
+    return None
+
+
+def action_costs(q: torch.Tensor, corners: Corners, goal: torch.Tensor | None = None) -> torch.Tensor:
+    """Interpolated action costs: ``(N, A)`` for per-car goals ``goal (N,)``, else ``(G, N, A)``."""
+    return interpolate(q, corners, goal)
+
+
+def greedy(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+    """Greedy actions ``(..., N)`` from costs ``(..., N, A)``, never standing still at zero speed."""
+    masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
+    return masked.argmin(-1)
+
+
+def greedy_value(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
+    masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
+    return masked.amin(-1)

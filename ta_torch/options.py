@@ -1,0 +1,112 @@
+"""Relativised region options: one option set per tile type (straight, left turn), batched over goals.
+
+A right turn reuses the left-turn set through the mirror homomorphism (``frames``). Executing option ``g``
+on a track: map the car into its tile's option frame, act greedily on the interpolated ``q[g]`` (never
+standing still), recode the action back (``i -> 2 - i`` in a right turn).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import torch
+
+from ta_torch.domain import GridSpacing, OptionDomain
+from ta_torch.frames import TrackFrames, recode_action
+from ta_torch.grid import UniformGrid, interpolate
+from ta_torch.learners.base import Logger, greedy, no_log
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.track import exit_frame
+
+TILE_KINDS = ("S", "L")  # the two option sets; "R" tiles use "L" mirrored
+
+
+@dataclass
+class OptionSet:
+    """The G options of one tile type.
+
+    Attributes:
+        kind: "S" or "L".
+        q: ``(G, M, A)`` float32 action costs (with pseudo-cost) at the nodes of ``grid``.
+        v_true: ``(G, M)`` float32 true cost (expected steps to terminate) of each option's greedy policy.
+        grid: the tile type's value grid.
+    """
+
+    kind: str
+    q: torch.Tensor
+    v_true: torch.Tensor
+    grid: UniformGrid
+
+
+@dataclass
+class OptionLibrary:
+    """Both option sets and what defines them (checked against every run that loads them)."""
+
+    spacing: GridSpacing
+    partition: Partition
+    pseudo: PseudoReward
+    learner: dict
+    sets: dict[str, OptionSet]
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_goals(self) -> int:
+        return self.partition.n_cells
+
+
+def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner,
+                  log: Logger = no_log) -> OptionLibrary:
+    """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``)."""
+    sets, stats = {}, {}
+    for kind in TILE_KINDS:
+        domain = OptionDomain(kind == "L", spacing, partition, pseudo)
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        result = learner.learn(domain, true_values=True, log=lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s))
+        stats[kind] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, **result.stats}
+        sets[kind] = OptionSet(kind, result.q, result.v_true, domain.grid)
+    stats["cpu_s"] = sum(stats[k]["cpu_s"] for k in TILE_KINDS)
+    stats["wall_s"] = sum(stats[k]["wall_s"] for k in TILE_KINDS)
+    return OptionLibrary(spacing, partition, pseudo, learner.describe(), sets, stats)
+
+
+class OptionExecutor:
+    """Runs options of a library on a track's tiles, batched over cars of mixed tile types."""
+
+    def __init__(self, library: OptionLibrary, frames: TrackFrames):
+        self.library = library
+        self.frames = frames
+        self.kind_of_tile = frames.is_turn(torch.arange(frames.track.n_tiles))  # True -> "L" set
+
+    def _by_kind(self, tile: torch.Tensor):
+        turn = self.kind_of_tile[tile]
+        for kind, flag in (("S", False), ("L", True)):  # a loop over the two tile types, not over cars
+            mask = turn == flag
+            if bool(mask.any()):
+                yield self.library.sets[kind], mask
+
+    def true_costs(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
+        """``(N, G)`` true cost ``V_g(f_k(s))`` of every option at cars' states."""
+        local = self.frames.to_local(state, tile)
+        out = torch.empty(state.shape[0], self.library.n_goals, dtype=torch.float32)
+        for opts, mask in self._by_kind(tile):
+            corners = opts.grid.locate(local[mask])
+            out[mask] = interpolate(opts.v_true[:, :, None], corners)[..., 0].t()
+        return out
+
+    def act(self, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Track actions ``(N,)`` of cars following option ``goal (N,)`` (in the option frame's numbering)."""
+        local = self.frames.to_local(state, tile)
+        action = torch.empty(state.shape[0], dtype=torch.long)
+        for opts, mask in self._by_kind(tile):
+            costs = interpolate(opts.q, opts.grid.locate(local[mask]), goal[mask])
+            action[mask] = greedy(costs, local[mask, 3])
+        return recode_action(action, self.frames.mirror(tile))
+
+    def exit_cell(self, state: torch.Tensor, left_tile: torch.Tensor) -> torch.Tensor:
+        """Goal cell ``(N,)`` of cars that just left ``left_tile``, in that tile's option frame."""
+        local = self.frames.to_local(state, left_tile)
+        turn = self.kind_of_tile[left_tile]
+        _, ey = exit_frame(local[:, 0], local[:, 1], turn)
+        h_rel = local[:, 2] - torch.where(turn, torch.pi / 2, 0.0)
+        return self.library.partition.cell(ey, h_rel, local[:, 3])

@@ -1,0 +1,65 @@
+"""TensorBoard logging: namespaced scalars, the final metrics as hparams, and figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, (int, float, str, bool)):
+            out[key] = v
+    return out
+
+
+class Board:
+    """A ``SummaryWriter`` (or nothing, when ``log_dir`` is None) with the run's conventions."""
+
+    def __init__(self, log_dir: Path | None):
+        self.writer = None
+        if log_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(log_dir=str(Path(log_dir) / "tb"))
+
+    def __enter__(self) -> Board:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        if self.writer is not None and value is not None:
+            self.writer.add_scalar(tag, float(value), step)
+
+    def scalar_fn(self, prefix: str):
+        return lambda tag, value, step: self.scalar(f"{prefix}/{tag}", value, step)
+
+    def figure(self, tag: str, fig) -> None:
+        if self.writer is not None:
+            self.writer.add_figure(tag, fig)
+
+    def final(self, results: dict) -> None:
+        """Hyper-parameters (the config, flattened) and final metrics, for the HParams tab."""
+        if self.writer is None:
+            return
+        config = results.get("config", {})
+        hparams = _flatten(OmegaConf.to_container(OmegaConf.create(config)) if config else {})
+        hparams = {k: v for k, v in hparams.items() if not k.startswith(("hydra", "library"))}
+        metrics = {}
+        for stage in ("flat", "hrl"):
+            if stage in results:
+                r = results[stage]
+                metrics[f"final/{stage}_steps"] = float(r["steps"]) if r["steps"] is not None else -1.0
+                metrics[f"final/{stage}_cpu_s"] = float(r["cpu_s"])
+        for key in ("regret", "speedup"):
+            if results.get(key) is not None:
+                metrics[f"final/{key}"] = float(results[key])
+        self.writer.add_hparams(hparams, metrics, run_name=".")

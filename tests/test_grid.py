@@ -1,0 +1,186 @@
+"""Uniform grids: locate, interpolate and spread_ against grid_sample, manual wraps and their adjoint identity."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from ta_torch.grid import UniformGrid, interpolate, locate, spread_
+
+DTYPE = torch.float64
+
+
+def _gen(seed: int) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+def random_coords(grid: UniformGrid, n: int, gen: torch.Generator, overshoot: float = 0.3) -> torch.Tensor:
+    """Query points over the grid's box widened by ``overshoot`` of its extent on each side (clamped region)."""
+    low = torch.tensor(grid.low, dtype=DTYPE)
+    extent = torch.tensor([h * max(s - 1, 1) for h, s in zip(grid.spacing, grid.size)], dtype=DTYPE)
+    u = torch.rand(n, grid.ndim, generator=gen, dtype=DTYPE) * (1 + 2 * overshoot) - overshoot
+    return low + u * extent
+
+
+def sample_grid_sample(table: torch.Tensor, grid: UniformGrid, coords: torch.Tensor) -> torch.Tensor:
+    """Reference: ``F.grid_sample`` (bilinear, align_corners=True, border) of a ``(1, M, C)`` table -> ``(N, C)``."""
+    channels = table.shape[-1]
+    image = table[0].t().reshape(1, channels, *grid.size)  # (1, C, D?, H, W), C order matches the flat index
+    normalised = [
+        2 * (coords[:, d] - grid.low[d]) / (grid.spacing[d] * (grid.size[d] - 1)) - 1 for d in range(grid.ndim)
+    ]
+    points = torch.stack(normalised[::-1], dim=-1)  # grid_sample wants (x, y[, z]) = (last dim, ..., first dim)
+    points = points.reshape(1, *([1] * (grid.ndim - 1)), -1, grid.ndim)
+    out = F.grid_sample(image, points, mode="bilinear", padding_mode="border", align_corners=True)
+    return out.reshape(channels, -1).t()
+
+
+GRIDS = {
+    "2d": UniformGrid(low=(-1.0, 0.5), spacing=(0.25, 0.1), size=(5, 7), periodic=(False, False)),
+    "3d": UniformGrid(low=(0.0, -0.5, 2.0), spacing=(0.05, 0.1, 0.5), size=(6, 4, 5), periodic=(False,) * 3),
+}
+
+
+@pytest.mark.parametrize("name", sorted(GRIDS))
+def test_matches_grid_sample(name):
+    grid, gen = GRIDS[name], _gen(1)
+    table = torch.randn(1, grid.n_nodes, 5, generator=gen, dtype=DTYPE)
+    coords = random_coords(grid, 2000, gen)
+    got = interpolate(table, grid.locate(coords))[0]
+    torch.testing.assert_close(got, sample_grid_sample(table, grid, coords), atol=1e-12, rtol=0)
+
+
+def test_exact_at_nodes_and_weights_are_convex():
+    grid = UniformGrid(low=(0.0, -0.5, -math.pi), spacing=(0.05, 0.05, math.radians(10)), size=(21, 21, 36),
+                       periodic=(False, False, True))
+    gen = _gen(2)
+    table = torch.randn(3, grid.n_nodes, 4, generator=gen, dtype=DTYPE)
+    nodes = grid.node_coords()
+    torch.testing.assert_close(interpolate(table, grid.locate(nodes)), table, atol=1e-12, rtol=0)
+    corners = grid.locate(random_coords(grid, 5000, gen))
+    assert corners.index.shape == corners.weight.shape == (5000, 8)
+    assert bool((corners.weight >= 0).all())
+    torch.testing.assert_close(corners.weight.sum(1), torch.ones(5000, dtype=DTYPE), atol=1e-12, rtol=0)
+    assert bool((corners.index >= 0).all()) and bool((corners.index < grid.n_nodes).all())
+
+
+def test_periodic_dimension_wraps():
+    period_nodes, spacing = 8, 0.5
+    grid = UniformGrid(low=(0.0, -2.0), spacing=(0.2, spacing), size=(6, period_nodes), periodic=(False, True))
+    gen = _gen(3)
+    table = torch.randn(2, grid.n_nodes, 3, generator=gen, dtype=DTYPE)
+    # The same table with the first column repeated after the last, on an ordinary grid one node longer.
+    image = table.reshape(2, 6, period_nodes, 3)
+    wrapped_table = torch.cat([image, image[:, :, :1]], dim=2).reshape(2, -1, 3)
+    wrapped = UniformGrid(low=grid.low, spacing=grid.spacing, size=(6, period_nodes + 1), periodic=(False, False))
+    coords = random_coords(grid, 3000, gen)
+    coords[:, 1] = -2.0 + (torch.rand(3000, generator=gen, dtype=DTYPE) * 6 - 3) * period_nodes * spacing
+    folded = coords.clone()
+    folded[:, 1] = -2.0 + torch.remainder(coords[:, 1] + 2.0, period_nodes * spacing)
+    want = interpolate(wrapped_table, wrapped.locate(folded))
+    torch.testing.assert_close(interpolate(table, grid.locate(coords)), want, atol=1e-12, rtol=0)
+
+
+def test_exact_dimensions_read_the_node_value():
+    heading_step = math.radians(10)
+    interp = UniformGrid(low=(0.0, -math.pi, 0.0), spacing=(0.05, heading_step, 0.1), size=(11, 36, 5),
+                         periodic=(False, True, False))
+    exact = UniformGrid(low=interp.low, spacing=interp.spacing, size=interp.size, periodic=interp.periodic,
+                        exact=(False, True, True))
+    assert exact.n_corners == 2 and interp.n_corners == 8
+    gen = _gen(4)
+    table = torch.randn(2, interp.n_nodes, 9, generator=gen, dtype=DTYPE)
+    n = 2000
+    x = torch.rand(n, generator=gen, dtype=DTYPE) * 0.6 - 0.05
+    heading = torch.randint(-18, 18, (n,), generator=gen).double() * heading_step
+    speed = torch.randint(0, 5, (n,), generator=gen).double() / 10
+    on_nodes = torch.stack([x, heading, speed], dim=1)
+    want = interpolate(table, interp.locate(on_nodes))
+    torch.testing.assert_close(interpolate(table, exact.locate(on_nodes)), want, atol=1e-12, rtol=0)
+    # Off the lattice by less than half a spacing, an exact dimension still reads the nearest node.
+    jitter = torch.stack([torch.zeros(n, dtype=DTYPE), (torch.rand(n, generator=gen, dtype=DTYPE) - 0.5) * 0.8
+                          * heading_step, (torch.rand(n, generator=gen, dtype=DTYPE) - 0.5) * 0.08], dim=1)
+    torch.testing.assert_close(interpolate(table, exact.locate(on_nodes + jitter)), want, atol=1e-12, rtol=0)
+
+
+def test_per_query_size_matches_separate_grids():
+    low, spacing = (0.0, -0.5), (0.1, 0.1)
+    sizes = [(5, 7), (9, 7)]
+    grids = [UniformGrid(low, spacing, s, (False, False)) for s in sizes]
+    gen = _gen(5)
+    m_max = max(g.n_nodes for g in grids)
+    table = torch.randn(2, m_max, 3, generator=gen, dtype=DTYPE)
+    n = 1000
+    batch = torch.randint(0, 2, (n,), generator=gen)
+    coords = random_coords(grids[1], n, gen)
+    size = torch.tensor(sizes)[batch]
+    got = interpolate(table, locate(coords, low, spacing, size, (False, False), (False, False)), batch=batch)
+    for b, grid in enumerate(grids):
+        mask = batch == b
+        want = interpolate(table[b : b + 1, : grid.n_nodes], grid.locate(coords[mask]))[0]
+        torch.testing.assert_close(got[mask], want, atol=1e-12, rtol=0)
+    via_method = grids[0].locate(coords, size=size)
+    torch.testing.assert_close(interpolate(table, via_method, batch=batch), got, atol=0, rtol=0)
+
+
+def test_interpolate_with_batch_index_reads_one_table_per_query():
+    grid = GRIDS["3d"]
+    gen = _gen(6)
+    table = torch.randn(4, grid.n_nodes, 9, generator=gen, dtype=DTYPE)
+    coords = random_coords(grid, 500, gen)
+    batch = torch.randint(0, 4, (500,), generator=gen)
+    corners = grid.locate(coords)
+    every = interpolate(table, corners)  # (B, N, A)
+    got = interpolate(table, corners, batch=batch)
+    torch.testing.assert_close(got, every[batch, torch.arange(500)], atol=1e-12, rtol=0)
+
+
+def _dot(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a * b).sum())
+
+
+def test_spread_is_the_adjoint_of_interpolate():
+    grid = UniformGrid(low=(0.0, -0.5, -math.pi), spacing=(0.1, 0.1, math.radians(10)), size=(11, 11, 36),
+                       periodic=(False, False, True))
+    gen = _gen(7)
+    n, b, a = 3000, 3, 9
+    corners = grid.locate(random_coords(grid, n, gen))
+    # Every table gets its own delta per query: <interpolate(u), v> == <u, spread(v)>.
+    u, v = torch.randn(b, grid.n_nodes, generator=gen, dtype=DTYPE), torch.randn(b, n, generator=gen, dtype=DTYPE)
+    spread = spread_(torch.zeros(b, grid.n_nodes, dtype=DTYPE), corners, v)
+    assert _dot(interpolate(u, corners), v) == pytest.approx(_dot(u, spread), rel=1e-12)
+    # One table per query.
+    batch = torch.randint(0, b, (n,), generator=gen)
+    v1 = torch.randn(n, generator=gen, dtype=DTYPE)
+    spread = spread_(torch.zeros(b, grid.n_nodes, dtype=DTYPE), corners, v1, batch=batch)
+    assert _dot(interpolate(u, corners, batch=batch), v1) == pytest.approx(_dot(u, spread), rel=1e-12)
+    # Action tables: a query reads and updates only its own action's entry.
+    ua = torch.randn(b, grid.n_nodes, a, generator=gen, dtype=DTYPE)
+    action = torch.randint(0, a, (n,), generator=gen)
+    spread = spread_(torch.zeros(b, grid.n_nodes, a, dtype=DTYPE), corners, v1, batch=batch, action=action)
+    read = interpolate(ua, corners, batch=batch)[torch.arange(n), action]
+    assert _dot(read, v1) == pytest.approx(_dot(ua, spread), rel=1e-12)
+
+
+def test_spread_sums_repeated_indices():
+    grid = UniformGrid(low=(0.0, 0.0), spacing=(1.0, 1.0), size=(3, 3), periodic=(False, False))
+    node = torch.tensor([[1.0, 2.0], [1.0, 2.0], [0.5, 0.0]], dtype=DTYPE)
+    table = spread_(torch.zeros(1, 9, dtype=DTYPE), grid.locate(node), torch.tensor([[2.0, 3.0, 4.0]], dtype=DTYPE))
+    want = torch.zeros(1, 9, dtype=DTYPE)
+    want[0, 1 * 3 + 2] = 5.0  # both queries on node (1, 2) count
+    want[0, 0], want[0, 3] = 2.0, 2.0  # halfway between nodes (0, 0) and (1, 0)
+    torch.testing.assert_close(table, want, atol=1e-12, rtol=0)
+    batch = torch.tensor([0, 0, 1])
+    table = spread_(torch.zeros(2, 9, 2, dtype=DTYPE), grid.locate(node), torch.tensor([1.0, 1.0, 1.0], dtype=DTYPE),
+                    batch=batch, action=torch.tensor([1, 1, 0]))
+    assert table[0, 5, 1] == 2.0 and table[1, 0, 0] == 0.5 and float(table.sum()) == pytest.approx(3.0)
+
+
+def test_single_node_dimension_is_constant():
+    grid = UniformGrid(low=(0.0, 0.0), spacing=(1.0, 0.5), size=(1, 4), periodic=(False, False))
+    table = torch.arange(4, dtype=DTYPE).reshape(1, 4)
+    coords = torch.tensor([[5.0, 0.25], [-3.0, 2.0]], dtype=DTYPE)
+    torch.testing.assert_close(interpolate(table, grid.locate(coords)), torch.tensor([[0.5, 3.0]], dtype=DTYPE))
