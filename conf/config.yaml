@@ -3,7 +3,7 @@ defaults:
   - track: m1
   - low_level: value_iteration
   - partition: paper
-  - abstract: qlearning
+  - abstract: dp
   - _self_
 
 seed: 0
@@ -32,6 +32,9 @@ library:
   reuse: true            # load a matching library instead of learning it again
 
 tensorboard: true
+figures: true            # figures/regions.png (the regions) and figures/laps.png (the greedy laps), also in TensorBoard
+progress:
+  every_s: 10            # seconds between progress lines of long loops in the log; 0 switches them off
 
 hydra:
   run:

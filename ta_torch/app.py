@@ -64,6 +64,9 @@ def _instantiate(cfg: DictConfig, group: str, choices: str):
         return instantiate(node)
     except Exception as err:  # Hydra wraps the constructor's own error; surface the message
         cause = err.__cause__ or err
+        if isinstance(cause, ImportError):  # a _target_ that names no class
+            raise ConfigError(f"{group}._target_={node['_target_']!r} cannot be imported; "
+                              f"choose one of {choices} ({group}=<name>)") from None
         raise ConfigError(f"{group}: {cause}") from None
 
 
@@ -83,11 +86,14 @@ def plan(cfg: DictConfig) -> Plan:
             raise ConfigError(f"stages.{key} is not a stage; the stages are flat and hrl")
     abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
     max_steps = _positive_int(cfg, "eval.max_steps")
+    if cfg.threads is not None:
+        _positive_int(cfg, "threads")
     library_path = None
     if stages.hrl:
         meta = defining_metadata(spacing, partition, pseudo, low_level.describe())
         library_path = Path(cfg.library.path) if cfg.library.path else Path(cfg.library.dir) / library_name(meta)
-    check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None)
+    check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
+                 learner=low_level, abstract=abstract)
     return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
 
 
@@ -153,21 +159,38 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool) -> dict:
 
 def run(cfg: DictConfig, out_dir: Path | str) -> dict:
     """Run the stages of ``cfg``; write results.json, trajectories and TensorBoard events into ``out_dir``."""
+    import json
+
+    from ta_torch import progress
+
     out_dir = Path(out_dir)
     p = plan(cfg)
+    try:
+        progress.configure(OmegaConf.select(cfg, "progress.every_s", default=progress.DEFAULT_EVERY_S))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     if cfg.threads is not None:
         torch.set_num_threads(_positive_int(cfg, "threads"))
     out_dir.mkdir(parents=True, exist_ok=True)
     results: dict = {"track": p.track.tiles}
-    with Board(out_dir if cfg.tensorboard else None) as board:
+    with Board(out_dir if cfg.tensorboard else None, heartbeat=True) as board:
         if cfg.stages.flat:
-            results["flat"] = run_flat(p, board, out_dir)
+            with progress.scope("flat"):
+                results["flat"] = run_flat(p, board, out_dir)
         if cfg.stages.hrl:
-            results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse)
+            with progress.scope("hrl"):
+                results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse)
         if cfg.stages.flat and cfg.stages.hrl:
             results["regret"] = regret(results["hrl"]["steps"], results["flat"]["steps"])
             abstract_cpu = results["hrl"]["cpu_s"]
             results["speedup"] = results["flat"]["cpu_s"] / abstract_cpu if abstract_cpu > 0 else None
+        if OmegaConf.select(cfg, "figures", default=False):
+            from ta_torch.plots import save_figures  # matplotlib is imported only when figures are asked for
+
+            laps = {stage: json.loads((out_dir / "trajectories" / f"{stage}.json").read_text())
+                    for stage in ("flat", "hrl") if stage in results}
+            for name, fig in save_figures(p.track, laps, out_dir).items():
+                board.figure(f"figures/{name}", fig)
         results["config"] = OmegaConf.to_container(cfg, resolve=True)
         board.final(results)
     atomic_write_json(out_dir / "results.json", results)

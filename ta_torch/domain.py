@@ -90,6 +90,15 @@ def live_nodes(grid: UniformGrid, is_turn: bool) -> torch.Tensor:
     return torch.nonzero(gap <= diag).flatten()
 
 
+def progress(local: torch.Tensor, is_turn: bool) -> torch.Tensor:
+    """How far along a tile a point is, in its option frame: x for a straight, the angle swept around the
+    turn's centre for a turn. Blocks list their nodes from the exit backwards so that value iteration's
+    chunk-by-chunk (Gauss-Seidel) sweeps carry values against the flow of traffic in one pass."""
+    if not is_turn:
+        return local[:, 0]
+    return torch.atan2(local[:, 0], TURN_CENTRE_Y - local[:, 1])
+
+
 class Block(NamedTuple):
     """A set of nodes solved together; later blocks' values do not depend on earlier ones.
 
@@ -153,7 +162,8 @@ class OptionDomain:
 
     def blocks(self) -> list[Block]:
         states = self.grid.node_coords()[self.live]
-        return [Block(self.live, states, torch.zeros(len(self.live), dtype=torch.long))]
+        order = progress(states, self.is_turn).argsort(descending=True, stable=True)
+        return [Block(self.live[order], states[order], torch.zeros(len(self.live), dtype=torch.long))]
 
     def locate(self, state: torch.Tensor, tile: torch.Tensor | None = None) -> Corners:
         return self.grid.locate(state)
@@ -207,6 +217,7 @@ class TrackDomain:
         for k in reversed(range(self.track.n_tiles)):
             turn = self.track.tiles[k] != "S"
             live = self._live[turn]
+            live = live[progress(self._coords[turn][live], turn).argsort(descending=True, stable=True)]
             tile = torch.full((len(live),), k, dtype=torch.long)
             state = self.frames.to_world(self._coords[turn][live], tile)
             out.append(Block(live + self.offset[k], state, tile))

@@ -74,6 +74,9 @@ def read_metadata(path: Path) -> dict:
             header = json.loads(f.read(n))
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise LibraryError(f"option library {path} is corrupted: its header is not valid JSON ({err})") from None
+    if not isinstance(header, dict):
+        raise LibraryError(f"option library {path} is not a safetensors file: its header is JSON "
+                           f"{type(header).__name__}, not an object")
     meta = header.get("__metadata__")
     if not isinstance(meta, dict):
         raise LibraryError(f"option library {path} has no ta_torch metadata; it was not written by ta_torch")
@@ -118,5 +121,10 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
             if not bool(torch.isfinite(t).all()):
                 raise LibraryError(f"option library {path}: tensor {kind}.{name} holds NaN or infinite values")
         sets[kind] = OptionSet(kind, tensors[f"{kind}.q"], tensors[f"{kind}.v_true"], grid)
-    stats = json.loads(meta.get("stats", "{}"))
+    try:
+        stats = json.loads(meta.get("stats", "{}"))
+    except json.JSONDecodeError:
+        stats = None
+    if not isinstance(stats, dict):
+        raise LibraryError(f"option library {path} is corrupted: its stats metadata is not a JSON object")
     return OptionLibrary(spacing, partition, pseudo, learner, sets, stats)

@@ -1,9 +1,15 @@
-"""Memory estimates made before allocating Q-grids or option libraries, so a run stops with a message
-instead of being killed."""
+"""Memory estimates made before allocating Q-grids, option libraries or batches of cars, so that a run stops
+with a message instead of being killed.
+
+Each stage's estimate is a sum of parts (value tables, the value-iteration working set, the cars of a batched
+learner); when a stage does not fit, the message gives the estimate in GiB, names the largest part and the
+config setting that shrinks it. The constants are generous upper bounds of the working sets, not exact counts.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 from ta_torch.domain import GridSpacing
 from ta_torch.partition import Partition
@@ -11,13 +17,40 @@ from ta_torch.sim import N_ACTIONS
 from ta_torch.track import Track
 
 FLOAT = 4
+CORNERS = 4  # x and y are interpolated, heading and velocity looked up (grid.UniformGrid.exact)
+DEFAULT_CHUNK_NODES = 16384
 # A sparse transition row holds 4 corners of (int64 index + float32 weight), and building it simulates
 # the 9 successors of a chunk in float64: a generous per-row working set.
 ROW_BYTES = 4 * (8 + 4) + 8 * 40
+# A car of a batched learner: float64 states (current, next, resampled, local frames), corners and weights of
+# where it is and where it lands, masks and indices. Goal-independent.
+CAR_BYTES = 1024
+# Per car and goal: Q-learning's interpolated (G, N, A) costs, next costs and their masked copies, and the
+# (G, N, C, A) gathers behind each of them (also for the true-value tables).
+CAR_GOAL_BYTES = N_ACTIONS * FLOAT * CORNERS * 4
+# Per car and goal of the abstract stage: the (N, G) true costs and completions and their (G, N, C) gathers.
+ABSTRACT_CAR_GOAL_BYTES = FLOAT * CORNERS * 4
 
 
 class MemoryBudgetError(MemoryError):
-    pass
+    """A stage that would not fit in memory; the message gives the estimate and the setting to change."""
+
+
+class Part(NamedTuple):
+    """One part of a stage's memory estimate.
+
+    Attributes:
+        what: what the bytes hold, for the message.
+        bytes: the estimate.
+        fix: the config setting(s) that shrink this part.
+    """
+
+    what: str
+    bytes: int
+    fix: str
+
+
+GRID_FIX = "a coarser grid (grid.dx, grid.dy)"
 
 
 def available_bytes() -> int | None:
@@ -31,12 +64,28 @@ def available_bytes() -> int | None:
     return None
 
 
-def flat_bytes(track: Track, spacing: GridSpacing, chunk_nodes: int = 16384) -> int:
-    nodes = sum(spacing.tile_grid(t != "S").n_nodes for t in track.tiles)
-    return nodes * (N_ACTIONS + 2) * FLOAT + chunk_nodes * N_ACTIONS * ROW_BYTES * 4
+def _track_nodes(track: Track, spacing: GridSpacing) -> int:
+    return sum(spacing.tile_grid(t != "S").n_nodes for t in track.tiles)
 
 
-def library_bytes(spacing: GridSpacing, partition: Partition, chunk_nodes: int = 16384) -> int:
+def vi_working_bytes(chunk_nodes: int, values_width: int, block_nodes: int) -> int:
+    """Value iteration: one chunk's backup of ``values_width`` columns, and the block's transition matrices."""
+    chunk = chunk_nodes * N_ACTIONS * (values_width * FLOAT * 2 + ROW_BYTES) * 4
+    return chunk + block_nodes * N_ACTIONS * CORNERS * (8 + 4)
+
+
+def cars_bytes(n_cars: int, n_goals: int, per_goal: int = CAR_GOAL_BYTES) -> int:
+    """Working set of ``n_cars`` cars of a batched learner with ``n_goals`` goals each."""
+    return n_cars * (CAR_BYTES + n_goals * per_goal)
+
+
+def flat_bytes(track: Track, spacing: GridSpacing, chunk_nodes: int = DEFAULT_CHUNK_NODES) -> int:
+    """The flat baseline learned by value iteration (the default learner): Q-grid, values and working set."""
+    return _track_nodes(track, spacing) * (N_ACTIONS + 2) * FLOAT + chunk_nodes * N_ACTIONS * ROW_BYTES * 4
+
+
+def library_bytes(spacing: GridSpacing, partition: Partition, chunk_nodes: int = DEFAULT_CHUNK_NODES) -> int:
+    """The option library learned by value iteration (the default learner): both sets and the working set."""
     g = partition.n_cells
     total = 0
     for turn in (False, True):
@@ -47,23 +96,86 @@ def library_bytes(spacing: GridSpacing, partition: Partition, chunk_nodes: int =
     return total
 
 
+def _learner_parts(learner, n_goals: int, table_nodes: int, block_nodes: int, true_values: bool) -> list[Part]:
+    """What a low-level learner needs beyond the value tables it returns."""
+    parts = []
+    n_cars = getattr(learner, "n_cars", None)
+    if n_cars is not None:
+        parts.append(Part(f"{n_cars} cars", cars_bytes(n_cars, n_goals), "fewer cars (low_level.n_cars)"))
+        if true_values:
+            parts.append(Part("true-value Q-grid", n_goals * table_nodes * N_ACTIONS * FLOAT, GRID_FIX))
+    chunk = getattr(learner, "chunk_nodes", None)
+    if chunk is not None:
+        width = 2 * n_goals if true_values else n_goals
+        parts.append(Part("node values", table_nodes * width * FLOAT, GRID_FIX))
+        parts.append(Part(f"value-iteration chunks of {chunk} nodes", vi_working_bytes(chunk, width, block_nodes),
+                          "smaller chunks (low_level.chunk_nodes)"))
+    return parts
+
+
+def flat_parts(track: Track, spacing: GridSpacing, learner=None) -> list[Part]:
+    """The flat baseline's estimate; ``learner=None`` assumes value iteration with the default chunks."""
+    nodes = _track_nodes(track, spacing)
+    if learner is None:
+        return [Part("flat Q-grid and values", flat_bytes(track, spacing), f"{GRID_FIX} or a shorter track")]
+    parts = [Part("flat Q-grid", nodes * N_ACTIONS * FLOAT, f"{GRID_FIX} or a shorter track")]
+    block = spacing.tile_grid(True).n_nodes if set(track.tiles) - {"S"} else spacing.tile_grid(False).n_nodes
+    return parts + _learner_parts(learner, 1, nodes, block, true_values=False)
+
+
+def library_parts(spacing: GridSpacing, partition: Partition, learner=None) -> list[Part]:
+    """The option library's estimate; ``learner=None`` assumes value iteration with the default chunks."""
+    fix = f"fewer goal sets (partition.n_u, n_h, n_v) or {GRID_FIX}"
+    if learner is None:
+        return [Part("option sets and working set", library_bytes(spacing, partition), fix)]
+    g = partition.n_cells
+    stored = sum(g * spacing.tile_grid(turn).n_nodes * (N_ACTIONS + 1) * FLOAT for turn in (False, True))
+    m = spacing.tile_grid(True).n_nodes  # the larger (turn) set is the peak
+    return [Part(f"option sets ({g} goals)", stored, fix)] + _learner_parts(learner, g, m, m, true_values=True)
+
+
+def abstract_parts(spacing: GridSpacing, partition: Partition, abstract) -> list[Part]:
+    """The abstract stage's cars (the library it reads is counted in the library stage)."""
+    n_cars = getattr(abstract, "n_cars", None)
+    if n_cars is None:
+        return []
+    per_car = cars_bytes(n_cars, partition.n_cells, ABSTRACT_CAR_GOAL_BYTES)
+    return [Part(f"{n_cars} cars", per_car, "fewer cars (abstract.n_cars)")]
+
+
 def check_memory(track: Track | None, spacing: GridSpacing, partition: Partition | None,
-                 available: int | None = None) -> dict:
-    """Raise ``MemoryBudgetError`` when the stages switched on would not fit in available memory."""
+                 available: int | None = None, learner=None, abstract=None) -> dict:
+    """Raise ``MemoryBudgetError`` when a stage switched on would not fit in available memory.
+
+    Args:
+        track: the flat baseline's track, or None when that stage is off.
+        spacing: the value-grid spacing.
+        partition: the option library's partition, or None when the hierarchical stage is off.
+        available: bytes available; None reads ``MemAvailable`` (and checks nothing where it cannot be read).
+        learner: the low-level learner (its ``n_cars`` or ``chunk_nodes`` are counted); None assumes value
+            iteration with the default chunks.
+        abstract: the abstract learner (its ``n_cars`` are counted), or None.
+    Returns:
+        ``{stage: bytes}`` of the stages switched on.
+    """
     available = available_bytes() if available is None else available
-    need = {}
+    stages: dict[str, list[Part]] = {}
     if track is not None:
-        need["flat"] = flat_bytes(track, spacing)
+        stages["flat"] = flat_parts(track, spacing, learner)
     if partition is not None:
-        need["library"] = library_bytes(spacing, partition)
+        stages["library"] = library_parts(spacing, partition, learner)
+        if abstract is not None:
+            stages["abstract"] = abstract_parts(spacing, partition, abstract)
+    need = {stage: sum(p.bytes for p in parts) for stage, parts in stages.items()}
     if available is None:
         return need
-    for stage, bytes_ in need.items():
-        if bytes_ > available:
-            fix = ("a coarser grid (grid.dx, grid.dy) or a shorter track" if stage == "flat"
-                   else "fewer goal sets (partition.n_u, n_h, n_v) or a coarser grid (grid.dx, grid.dy)")
+    for stage, parts in stages.items():
+        if need[stage] > available:
+            biggest = max(parts, key=lambda p: p.bytes)
+            detail = ", ".join(f"{p.what} {p.bytes / 2**30:.1f} GiB" for p in parts)
+            switch = "stages.flat=false" if stage == "flat" else "stages.hrl=false"
             raise MemoryBudgetError(
-                f"the {stage} stage needs about {bytes_ / 2**30:.1f} GiB but only {available / 2**30:.1f} GiB is "
-                f"available; use {fix}, or switch the stage off (stages.{'flat' if stage == 'flat' else 'hrl'}=false)"
+                f"the {stage} stage needs about {need[stage] / 2**30:.1f} GiB ({detail}) but only "
+                f"{available / 2**30:.1f} GiB is available; use {biggest.fix}, or switch the stage off ({switch})"
             )
     return need

@@ -79,28 +79,40 @@ class OptionExecutor:
         self.kind_of_tile = frames.is_turn(torch.arange(frames.track.n_tiles))  # True -> "L" set
 
     def _by_kind(self, tile: torch.Tensor):
-        turn = self.kind_of_tile[tile]
+        """``(option set, index of its cars or None for all)`` for each tile type present."""
+        turn = self.kind_of_tile.index_select(0, tile)
+        n_turn = int(turn.sum())
+        if n_turn in (0, len(tile)):  # one type only (the common case): no masking
+            yield self.library.sets["L" if n_turn else "S"], None
+            return
         for kind, flag in (("S", False), ("L", True)):  # a loop over the two tile types, not over cars
-            mask = turn == flag
-            if bool(mask.any()):
-                yield self.library.sets[kind], mask
+            yield self.library.sets[kind], (turn == flag).nonzero().flatten()
 
     def true_costs(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` true cost ``V_g(f_k(s))`` of every option at cars' states."""
         local = self.frames.to_local(state, tile)
         out = torch.empty(state.shape[0], self.library.n_goals, dtype=torch.float32)
-        for opts, mask in self._by_kind(tile):
-            corners = opts.grid.locate(local[mask])
-            out[mask] = interpolate(opts.v_true[:, :, None], corners)[..., 0].t()
+        for opts, idx in self._by_kind(tile):
+            part = local if idx is None else local.index_select(0, idx)
+            values = interpolate(opts.v_true[:, :, None], opts.grid.locate(part))[..., 0].t()
+            if idx is None:
+                out = values.contiguous()
+            else:
+                out[idx] = values
         return out
 
     def act(self, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Track actions ``(N,)`` of cars following option ``goal (N,)`` (in the option frame's numbering)."""
         local = self.frames.to_local(state, tile)
         action = torch.empty(state.shape[0], dtype=torch.long)
-        for opts, mask in self._by_kind(tile):
-            costs = interpolate(opts.q, opts.grid.locate(local[mask]), goal[mask])
-            action[mask] = greedy(costs, local[mask, 3])
+        for opts, idx in self._by_kind(tile):
+            part = local if idx is None else local.index_select(0, idx)
+            g = goal if idx is None else goal.index_select(0, idx)
+            chosen = greedy(interpolate(opts.q, opts.grid.locate(part), g), part[:, 3])
+            if idx is None:
+                action = chosen
+            else:
+                action[idx] = chosen
         return recode_action(action, self.frames.mirror(tile))
 
     def exit_cell(self, state: torch.Tensor, left_tile: torch.Tensor) -> torch.Tensor:

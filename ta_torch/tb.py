@@ -19,9 +19,14 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 
 class Board:
-    """A ``SummaryWriter`` (or nothing, when ``log_dir`` is None) with the run's conventions."""
+    """A ``SummaryWriter`` (or nothing, when ``log_dir`` is None) with the run's conventions.
 
-    def __init__(self, log_dir: Path | None):
+    With ``heartbeat=True`` every ``scalar_fn`` callback is also a ``progress.Heartbeat``: a long learning loop
+    prints its latest learning-curve values through ``logging`` every ``progress.every_s`` seconds.
+    """
+
+    def __init__(self, log_dir: Path | None, heartbeat: bool = False):
+        self.heartbeat = heartbeat
         self.writer = None
         if log_dir is not None:
             from torch.utils.tensorboard import SummaryWriter
@@ -40,7 +45,14 @@ class Board:
             self.writer.add_scalar(tag, float(value), step)
 
     def scalar_fn(self, prefix: str):
-        return lambda tag, value, step: self.scalar(f"{prefix}/{tag}", value, step)
+        def log_scalar(tag, value, step):
+            self.scalar(f"{prefix}/{tag}", value, step)
+
+        if self.heartbeat:
+            from ta_torch.progress import Heartbeat
+
+            return Heartbeat(prefix, log_scalar)
+        return log_scalar
 
     def figure(self, tag: str, fig) -> None:
         if self.writer is not None:

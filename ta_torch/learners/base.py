@@ -7,8 +7,13 @@ from typing import Callable
 
 import torch
 
-from ta_torch.domain import stall_mask
+from ta_torch.domain import ACTIONS, stall_mask
 from ta_torch.grid import Corners, interpolate
+
+# Near-ties between actions are broken toward speeding up, then toward going straight, never by action
+# order: an option is indifferent to how it crosses its exit edge as long as it takes as few steps, and
+# argmin's first-index rule (action 0: turn right and slow down) would make options needlessly slow.
+ACTION_PREFERENCE = (1e-3 * (ACTIONS % 3) + 5e-4 * (ACTIONS // 3 == 1)).float()
 
 # A cost no real path reaches: nodes that cannot reach a terminal, and options cut off at the step limit.
 DEFAULT_CAP = 1.0e4
@@ -46,7 +51,7 @@ def action_costs(q: torch.Tensor, corners: Corners, goal: torch.Tensor | None = 
 def greedy(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
     """Greedy actions ``(..., N)`` from costs ``(..., N, A)``, never standing still at zero speed."""
     masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
-    return masked.argmin(-1)
+    return (masked - ACTION_PREFERENCE.to(costs.dtype)).argmin(-1)
 
 
 def greedy_value(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:

@@ -16,14 +16,14 @@ import torch
 
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, interpolate, spread_
-from ta_torch.learners.base import DEFAULT_CAP, LowLevelResult, Logger, no_log
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, LowLevelResult, Logger, no_log
 from ta_torch.sim import N_ACTIONS
 
 
 def _explore(costs: torch.Tensor, speed: torch.Tensor, epsilon: float, generator: torch.Generator) -> torch.Tensor:
     """Epsilon-greedy over the allowed actions: ``costs (N, A)`` -> ``(N,)``."""
     banned = stall_mask(speed)
-    best = costs.masked_fill(banned, float("inf")).argmin(1)
+    best = (costs.masked_fill(banned, float("inf")) - ACTION_PREFERENCE).argmin(1)
     noise = torch.rand(costs.shape, generator=generator).masked_fill(banned, -1.0)
     explore = torch.rand(costs.shape[0], generator=generator) < epsilon
     return torch.where(explore, noise.argmax(1), best)
@@ -81,7 +81,7 @@ def q_learning(
         delta = target - costs[:, cars, action]
         spread_(q, corners, alpha * delta, action=action)
         if q_true is not None:
-            chosen = next_costs.masked_fill(banned, float("inf")).argmin(-1, keepdim=True)  # (G, N, 1)
+            chosen = (next_costs.masked_fill(banned, float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
             next_true = interpolate(q_true, safe).gather(-1, chosen).squeeze(-1)
             target_true = 1.0 + torch.where(done[None], torch.zeros_like(next_true), next_true).clamp(max=cap)
             now_true = interpolate(q_true, corners)[:, cars, action]
@@ -106,7 +106,7 @@ def q_learning(
             td_sum = 0.0
     v_true = None
     if q_true is not None:
-        best = q.masked_fill(_node_stall(domain, m), float("inf")).argmin(-1, keepdim=True)
+        best = (q.masked_fill(_node_stall(domain, m), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
         v_true = q_true.gather(-1, best).squeeze(-1)
     return LowLevelResult(q, v_true, {"updates": n_steps * n_cars, "wall_s": time.perf_counter() - t0})
 

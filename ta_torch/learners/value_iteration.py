@@ -17,30 +17,53 @@ import time
 import torch
 
 from ta_torch.domain import ACTIONS, stall_mask
-from ta_torch.learners.base import DEFAULT_CAP, LowLevelResult, Logger, no_log
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, LowLevelResult, Logger, no_log
 from ta_torch.sim import N_ACTIONS
 
+BANNED = 1.0e9  # the value of the column that excluded actions land on
 
-def _transition_matrix(domain, state, tile, n_columns: int) -> torch.Tensor:
-    """CSR ``(n * A, n_columns)`` float32 of the landing weights of every node-action pair."""
+
+def _transition_matrix(domain, state, tile, banned_column: int) -> torch.Tensor:
+    """CSR ``(n * A, banned_column + 1)`` float32 of the landing weights of every node-action pair.
+
+    Excluded pairs (a stopped car that stays stopped) land on ``banned_column``, whose value no action
+    can beat, so a sweep needs no mask.
+    """
     n = state.shape[0]
     tr = domain.step(state.repeat_interleave(N_ACTIONS, 0), tile.repeat_interleave(N_ACTIONS, 0), ACTIONS.repeat(n))
-    c = tr.corners.index.shape[1]
+    index, weight = tr.corners.index.clone(), tr.corners.weight.float()
+    banned = stall_mask(state[:, 3]).reshape(-1)
+    index[banned] = banned_column
+    weight[banned] = torch.tensor([1.0] + [0.0] * (weight.shape[1] - 1))
+    c = index.shape[1]
     crow = torch.arange(0, n * N_ACTIONS * c + 1, c, dtype=torch.int64)
-    return torch.sparse_csr_tensor(crow, tr.corners.index.reshape(-1), tr.corners.weight.reshape(-1).float(),
-                                   size=(n * N_ACTIONS, n_columns))
+    return torch.sparse_csr_tensor(crow, index.reshape(-1), weight.reshape(-1), size=(n * N_ACTIONS, banned_column + 1))
 
 
-def _backup(p: torch.Tensor, values: torch.Tensor, stalled: torch.Tensor, n_goals: int, cap: float):
+def _backup(p: torch.Tensor, values: torch.Tensor, n_goals: int, cap: float):
     """One Bellman backup of a chunk: returns ``(q (n, A, G), v (n, W))``; W = G or 2G with true values."""
     qq = (p @ values).add_(1.0).view(-1, N_ACTIONS, values.shape[1])
-    q = qq[..., :n_goals].masked_fill(stalled[:, :, None], float("inf"))
-    best = q.argmin(1)  # (n, G)
+    q = qq[..., :n_goals]
+    best = (q - ACTION_PREFERENCE[None, :, None]).argmin(1)  # (n, G): the action greedy execution takes
     v = q.gather(1, best[:, None]).squeeze(1)
     if values.shape[1] > n_goals:
-        v_true = qq[..., n_goals:].gather(1, best[:, None]).squeeze(1)
-        v = torch.cat([v, v_true], 1)
+        v = torch.cat([v, qq[..., n_goals:].gather(1, best[:, None]).squeeze(1)], 1)
     return q, v.clamp_(max=cap)
+
+
+class _GoalFree:
+    """A domain's single-goal version without pseudo-costs (every terminal costs 0)."""
+
+    def __init__(self, domain):
+        self.domain = domain
+        self.n_goals, self.n_nodes, self.n_terminal = 1, domain.n_nodes, domain.n_terminal
+        self.terminal_cost = torch.zeros(domain.n_terminal, 1)
+
+    def blocks(self):
+        return self.domain.blocks()
+
+    def step(self, *args):
+        return self.domain.step(*args)
 
 
 def value_iteration(
@@ -50,47 +73,85 @@ def value_iteration(
     chunk_nodes: int = 16384,
     cap: float = DEFAULT_CAP,
     true_values: bool = False,
+    patience: int = 15,
     log: Logger = no_log,
 ) -> LowLevelResult:
     """Solve a domain by value iteration.
 
+    Values start from a lower bound (the least value of the block solved before, or the least terminal cost)
+    and rise monotonically to the fixed point. A node that can never reach a terminal (say, a stopped car
+    just off the track, which crashes back to a stop each step) rises by exactly one step per sweep forever;
+    when the set of nodes still rising that fast has not changed for ``patience`` sweeps while every other
+    value has settled, those nodes are set to ``cap``.
+
     Args:
         domain: an ``OptionDomain`` or ``TrackDomain``.
         max_sweeps: sweeps per block at most.
-        tol: stop a block when no value moved more than this (steps) in a sweep.
+        tol: a block has settled when no other value moved more than this (steps) in a sweep.
         chunk_nodes: nodes per sparse matrix (bounds memory: ``chunk_nodes * 9 * W`` floats).
         cap: value of nodes that reach no terminal.
         true_values: also compute each goal's greedy true cost (for options).
+        patience: sweeps the set of ever-rising nodes must stay unchanged before they are capped.
         log: ``log(tag, value, step)`` for learning curves.
     """
     g, m, t = domain.n_goals, domain.n_nodes, domain.n_terminal
+    warm = None
+    if g > 1:
+        # Start from above: terminating the fastest way and paying the largest pseudo-cost bounds every goal's
+        # cost, V_free + max pseudo >= T(V_free + max pseudo), so values fall monotonically to the fixed
+        # point in about as many sweeps as the paths are long, whatever the size of the pseudo-costs.
+        free = value_iteration(_GoalFree(domain), max_sweeps, tol, chunk_nodes, cap, False, patience)
+        warm = free.q.amin(-1)[0]  # (M,)
+        top = float(domain.terminal_cost.max())
     width = 2 * g if true_values else g
-    values = torch.full((m + t, width), cap, dtype=torch.float32)
-    values[m:, :g] = domain.terminal_cost
-    values[m:, g:] = 0.0
+    values = torch.full((m + t + 1, width), cap, dtype=torch.float32)
+    values[m:m + t, :g] = domain.terminal_cost
+    values[m:m + t, g:] = 0.0
+    values[m + t] = BANNED
     q_table = torch.full((g, m, N_ACTIONS), cap, dtype=torch.float32)
-    sweeps_total, t0 = 0, time.perf_counter()
-    for b, block in enumerate(domain.blocks()):
+    lower = torch.cat([domain.terminal_cost.amin(0), torch.zeros(width - g)]) if true_values else \
+        domain.terminal_cost.amin(0)
+    sweeps_total, block_sweeps, capped_total, t0 = 0, [], 0, time.perf_counter()
+    for block in domain.blocks():
         chunks = []
         for start in range(0, len(block.nodes), chunk_nodes):
             sl = slice(start, start + chunk_nodes)
-            p = _transition_matrix(domain, block.state[sl], block.tile[sl], m + t)
-            chunks.append((block.nodes[sl], p, stall_mask(block.state[sl, 3])))
-        values[block.nodes] = 0.0
+            chunks.append((block.nodes[sl], _transition_matrix(domain, block.state[sl], block.tile[sl], m + t)))
+        if warm is None:
+            values[block.nodes] = lower
+        else:
+            values[block.nodes, :g] = (warm[block.nodes, None] + top).clamp(max=cap)
+            values[block.nodes, g:] = warm[block.nodes, None]
+        rising_before, stable = -1, 0
         for sweep in range(max_sweeps):
-            delta = 0.0
-            for nodes, p, stalled in chunks:
-                _, v = _backup(p, values, stalled, g, cap)
-                moved = (v - values[nodes]).abs()
-                delta = max(delta, float(moved[v < cap].max()) if (v < cap).any() else 0.0)
+            delta, rising, dp_ = 0.0, 0, 0.0
+            for nodes, p in chunks:
+                _, v = _backup(p, values, g, cap)
+                moved = v - values[nodes]
+                up = moved >= 1.0 - tol
+                rising += int(up.any(1).sum())
+                delta = max(delta, float(moved.abs().masked_fill(up, 0.0).max()))
+                dp_ = max(dp_, float(moved[:, :g].abs().masked_fill(up[:, :g], 0.0).max()))
                 values[nodes] = v
             sweeps_total += 1
             log("vi/max_delta", delta, sweeps_total)
-            if delta < tol:
+            log("vi/max_delta_p", dp_, sweeps_total)
+            stable = stable + 1 if rising == rising_before else 0
+            rising_before = rising
+            if delta < tol and (rising == 0 or stable >= patience):
                 break
-        for nodes, p, stalled in chunks:
-            q, _ = _backup(p, values, stalled, g, cap)
+        for nodes, p in chunks:
+            _, v = _backup(p, values, g, cap)
+            never = (v - values[nodes]) >= 1.0 - tol  # still rising: no terminal is reachable
+            capped_total += int(never.any(1).sum())
+            values[nodes] = v.masked_fill(never, cap)
+        for nodes, p in chunks:  # action costs consistent with the final (capped) values
+            q, _ = _backup(p, values, g, cap)
             q_table[:, nodes] = q.clamp(max=cap).permute(2, 0, 1)
+        block_sweeps.append(sweep + 1)
+        lower = values[block.nodes].amin(0)
     log("vi/sweeps", sweeps_total, sweeps_total)
     v_true = values[:m, g:].t().contiguous() if true_values else None
-    return LowLevelResult(q_table, v_true, {"sweeps": sweeps_total, "wall_s": time.perf_counter() - t0})
+    stats = {"sweeps": sweeps_total, "max_block_sweeps": max(block_sweeps), "capped_nodes": capped_total,
+             "wall_s": time.perf_counter() - t0}
+    return LowLevelResult(q_table, v_true, stats)

@@ -1,0 +1,109 @@
+"""Homomorphisms: tile frames, the right turn as a mirrored left turn, action and goal-cell recoding."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ta_torch.domain import GridSpacing
+from ta_torch.frames import TrackFrames, recode_action
+from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.sim import HEADING_STEP, TrackSim
+from ta_torch.track import make_track
+
+
+def test_recode_action_swaps_heading_sign_and_is_an_involution():
+    a = torch.arange(9)
+    mirrored = recode_action(a, torch.full((9,), -1.0))
+    assert mirrored.tolist() == [6, 7, 8, 3, 4, 5, 0, 1, 2]
+    assert torch.equal(recode_action(mirrored, torch.full((9,), -1.0)), a)
+    assert torch.equal(recode_action(a, torch.ones(9)), a)
+
+
+def test_local_world_round_trip_on_every_tile():
+    track = make_track("SLSRRSLL", closed=None)
+    frames = TrackFrames(track)
+    g = torch.Generator().manual_seed(0)
+    n = 500
+    tile = torch.randint(0, track.n_tiles, (n,), generator=g)
+    local = torch.stack([torch.rand(n, generator=g, dtype=torch.float64) * 2,
+                         torch.rand(n, generator=g, dtype=torch.float64) * 2 - 0.5,
+                         torch.randint(-18, 18, (n,), generator=g).double() * HEADING_STEP,
+                         torch.randint(0, 5, (n,), generator=g).double() / 10], 1)
+    back = frames.to_local(frames.to_world(local, tile), tile)
+    assert torch.allclose(back, local, atol=1e-9)
+
+
+def test_right_turn_entry_frame_is_mirrored():
+    track = make_track("R")
+    frames = TrackFrames(track)
+    # a point 0.3 m to the right of the entry centre, heading 20 degrees to the right
+    world = torch.tensor([[0.1, -0.3, -math.radians(20), 0.2]], dtype=torch.float64)
+    local = frames.to_local(world, torch.zeros(1, dtype=torch.long))
+    assert torch.allclose(local, torch.tensor([[0.1, 0.3, math.radians(20), 0.2]], dtype=torch.float64))
+
+
+def _random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
+    spacing = GridSpacing(dx=0.25, dy=0.25)
+    g = torch.Generator().manual_seed(seed)
+    sets = {}
+    for kind in ("S", "L"):
+        grid = spacing.tile_grid(kind == "L")
+        q = torch.rand(partition.n_cells, grid.n_nodes, 9, generator=g)
+        sets[kind] = OptionSet(kind, q, torch.rand(partition.n_cells, grid.n_nodes, generator=g), grid)
+    return OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
+
+
+def _drive(tiles: str, library: OptionLibrary, goal: int, steps: int):
+    track = make_track(tiles)
+    sim = TrackSim(track)
+    executor = OptionExecutor(library, TrackFrames(track))
+    state, tile = sim.start(1)
+    states, actions = [state[0].clone()], []
+    for _ in range(steps):
+        action = executor.act(state, tile, torch.tensor([goal]))
+        out = sim.step(state, tile, action)
+        state, tile = out.state, out.tile
+        states.append(state[0].clone())
+        actions.append(int(action[0]))
+        if bool(out.advanced[0] | out.finished[0]):
+            break
+    return torch.stack(states), actions
+
+
+def test_right_turn_with_mirrored_left_policy_follows_the_mirrored_path():
+    library = _random_library(Partition(2, 3, 1))
+    for goal in range(library.n_goals):
+        left, left_actions = _drive("L", library, goal, 60)
+        right, right_actions = _drive("R", library, goal, 60)
+        assert len(left) == len(right) > 2
+        mirror = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=torch.float64)
+        expected = left * mirror
+        expected[:, 2] = torch.remainder(expected[:, 2] + math.pi, 2 * math.pi) - math.pi  # -(-pi) wraps to -pi
+        assert torch.allclose(right, expected, atol=1e-9)
+        assert right_actions == recode_action(torch.tensor(left_actions), -torch.ones(len(left_actions))).tolist()
+
+
+def test_goal_cells_of_mirrored_states_are_mirrored_cells():
+    partition = Partition(5, 5, 4)
+    g = torch.Generator().manual_seed(1)
+    ey = torch.rand(1000, generator=g, dtype=torch.float64) - 0.5
+    h = torch.randint(-8, 9, (1000,), generator=g).double() * HEADING_STEP
+    v = torch.randint(1, 5, (1000,), generator=g).double() / 10
+    assert torch.equal(partition.cell(-ey, -h, v), partition.mirror(partition.cell(ey, h, v)))
+    assert torch.equal(partition.mirror(partition.mirror(torch.arange(100))), torch.arange(100))
+
+
+def test_partition_blocks_cover_the_termination_set():
+    partition = Partition(5, 5, 4)
+    ey = torch.tensor([-0.6, -0.5, -0.3, 0.0, 0.49, 0.5, 0.7], dtype=torch.float64)
+    cells = partition.cell(ey, torch.zeros(7, dtype=torch.float64), torch.full((7,), 0.4, dtype=torch.float64))
+    bu = partition.blocks(cells)[:, 0].tolist()
+    assert bu == [0, 0, 1, 2, 4, 4, 4]  # u is clamped to [-0.5, 0.5]
+    v = torch.tensor([0.1, 0.2, 0.3, 0.4], dtype=torch.float64)
+    assert partition.blocks(partition.cell(torch.zeros(4), torch.zeros(4), v))[:, 2].tolist() == [0, 1, 2, 3]
+    h = torch.tensor([-80, -50, -20, 0, 20, 50, 80], dtype=torch.float64) * math.pi / 180
+    assert partition.blocks(partition.cell(torch.zeros(7), h, torch.full((7,), 0.1)))[:, 1].tolist() == [
+        0, 1, 1, 2, 3, 3, 4]

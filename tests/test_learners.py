@@ -1,0 +1,83 @@
+"""Low-level learners on small domains: Bellman consistency, true costs, greedy laps that replay."""
+
+from __future__ import annotations
+
+import torch
+
+from reference_sim import replay_trajectory
+from ta_torch.domain import ACTIONS, GridSpacing, OptionDomain, TrackDomain, stall_mask
+from ta_torch.evaluate import FlatController, drive
+from ta_torch.grid import interpolate
+from ta_torch.learners import QLearning, ValueIteration
+from ta_torch.learners.base import DEFAULT_CAP
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.track import make_track
+
+COARSE = GridSpacing(dx=0.125, dy=0.125)
+
+
+def _bellman_residual(domain, q: torch.Tensor) -> float:
+    """max |Q(n, a) - (1 + V(landing))| over live nodes, with V = min over allowed actions of Q."""
+    worst = 0.0
+    v = q.masked_fill(_node_stall(domain), float("inf")).amin(-1)  # (G, M)
+    v_ext = torch.cat([v, domain.terminal_cost.t()], 1)  # (G, M + T)
+    for block in domain.blocks():
+        n = len(block.nodes)
+        tr = domain.step(block.state.repeat_interleave(9, 0), block.tile.repeat_interleave(9, 0), ACTIONS.repeat(n))
+        target = 1.0 + interpolate(v_ext[:, :, None].float(), tr.corners)[..., 0]  # (G, n * 9)
+        got = q[:, block.nodes].reshape(q.shape[0], -1)
+        ok = (target < DEFAULT_CAP / 2) & ~stall_mask(block.state[:, 3]).reshape(1, -1)
+        worst = max(worst, float((got - target).abs()[ok].max()))
+    return worst
+
+
+def _node_stall(domain) -> torch.Tensor:
+    speed = torch.zeros(domain.n_nodes, dtype=torch.float64)
+    for block in domain.blocks():
+        speed[block.nodes] = block.state[:, 3]
+    return stall_mask(speed)[None]
+
+
+def test_value_iteration_flat_is_bellman_consistent_and_its_lap_replays():
+    track = make_track("SSLS")
+    domain = TrackDomain(track, COARSE)
+    result = ValueIteration(tol=1e-4).learn(domain)
+    assert _bellman_residual(domain, result.q) < 1e-2
+    lap = drive(track, FlatController(domain, result.q), "flat", 300)
+    assert lap.finished
+    assert replay_trajectory(lap.to_json()) is None
+    # the greedy lap takes about as many steps as the value at the start promises
+    start = torch.tensor([track.start_state()], dtype=torch.float64)
+    corners = domain.locate(start, torch.zeros(1, dtype=torch.long))
+    value = float(interpolate(result.q, corners, torch.zeros(1, dtype=torch.long)).amin())
+    assert abs(value - lap.steps) <= 0.15 * lap.steps
+
+
+def test_value_iteration_option_true_cost_ignores_pseudo_reward():
+    partition = Partition(3, 1, 1)
+    domain = OptionDomain(False, COARSE, partition, PseudoReward(base=20.0, per_block=0.0, mode="constant"))
+    result = ValueIteration(tol=1e-4).learn(domain, true_values=True)
+    assert _bellman_residual(domain, result.q) < 1e-2
+    live = domain.live
+    v = result.q[:, live].masked_fill(_node_stall(domain)[:, live], float("inf")).amin(-1)
+    # true cost <= policy cost, and they agree where the goal's cell is reached (no pseudo-cost paid)
+    assert bool((result.v_true[:, live] <= v + 1e-3).all())
+    assert float((v - result.v_true[:, live]).abs().min()) < 1e-3
+    # every goal pays the pseudo-cost from somewhere, so some values differ by it
+    assert float((v - result.v_true[:, live]).max()) > 10.0
+
+
+def test_qlearning_learns_a_track_that_replays():
+    track = make_track("SS")
+    domain = TrackDomain(track, GridSpacing(dx=0.25, dy=0.25))
+    result = QLearning(n_cars=2048, n_steps=400, rollout_len=40, seed=1).learn(domain)
+    lap = drive(track, FlatController(domain, result.q), "flat", 200)
+    assert lap.finished and lap.steps <= 12  # 2 m at up to 0.4 m per step, from standstill: about 7
+    assert replay_trajectory(lap.to_json()) is None
+
+
+def test_qlearning_is_deterministic_given_its_seed():
+    domain = OptionDomain(False, GridSpacing(dx=0.25, dy=0.25), Partition(2, 1, 1), PseudoReward())
+    a = QLearning(n_cars=256, n_steps=50, seed=3).learn(domain, true_values=True)
+    b = QLearning(n_cars=256, n_steps=50, seed=3).learn(domain, true_values=True)
+    assert torch.equal(a.q, b.q) and torch.equal(a.v_true, b.v_true)

@@ -1,0 +1,91 @@
+"""Memory estimates (``ta_torch.memory``): a stage that would not fit stops with the estimate and the setting to
+change; the paper's setting (m4, the 5 x 5 x 4 partition, the SPEC grid) fits in 24 GiB."""
+
+from __future__ import annotations
+
+import functools
+import re
+
+import pytest
+
+from ta_torch.abstract import AbstractQLearning
+from ta_torch.domain import GridSpacing, TrackDomain
+from ta_torch.learners import QLearning, ValueIteration
+from ta_torch.memory import MemoryBudgetError, check_memory, flat_bytes, library_bytes
+from ta_torch.partition import Partition
+from ta_torch.sim import N_ACTIONS
+from ta_torch.track import make_track, standard_track
+
+GiB = 2**30
+PAPER = Partition(5, 5, 4)
+SPEC_GRID = GridSpacing()
+
+m4 = functools.cache(lambda: standard_track("m4"))  # its overlap check takes a moment
+tiny = functools.cache(lambda: make_track("SSLS"))
+
+ESTIMATE = r"needs about \d+\.\d GiB \(.*\) but only \d+\.\d GiB is available"
+
+
+def test_m4_flat_q_grid_size():
+    """The flat baseline's Q-grid of m4 on the SPEC grid: nodes x 9 actions x 4 bytes (SPEC section 4)."""
+    nodes = TrackDomain(m4(), SPEC_GRID).n_nodes
+    straight, turn = SPEC_GRID.tile_grid(False).n_nodes, SPEC_GRID.tile_grid(True).n_nodes
+    assert (straight, turn) == (21 * 21 * 36 * 5, 41 * 41 * 36 * 5)
+    assert nodes == 48 * straight + 6 * turn == 5_625_720
+    assert nodes * N_ACTIONS * 4 == 202_525_920  # 193 MiB
+    assert flat_bytes(m4(), SPEC_GRID) < 0.5 * GiB
+
+
+@pytest.mark.parametrize("learner", [None, ValueIteration(), QLearning()], ids=["default", "vi", "qlearning"])
+def test_paper_setting_fits_in_24_gib(learner):
+    need = check_memory(m4(), SPEC_GRID, PAPER, available=24 * GiB, learner=learner, abstract=AbstractQLearning())
+    assert set(need) == {"flat", "library", "abstract"}
+    assert need["flat"] < 1 * GiB
+    assert 1.4 * GiB < need["library"] < 4 * GiB  # the option sets alone: 100 goals x 381,960 nodes x 10 floats
+    assert need["abstract"] < 0.1 * GiB
+    if learner is None:
+        assert need["library"] == library_bytes(SPEC_GRID, PAPER)
+
+
+def test_estimates_are_returned_without_a_budget():
+    need = check_memory(tiny(), GridSpacing(dx=0.25, dy=0.25), None, available=None)
+    assert set(need) == {"flat"} and need["flat"] > 0
+
+
+@pytest.mark.parametrize(
+    ("stage", "args", "available", "fix"),
+    [
+        ("flat", {"track": "m4", "partition": None}, 0.1,
+         r"a coarser grid \(grid\.dx, grid\.dy\) or a shorter track, or switch the stage off \(stages\.flat=false\)"),
+        ("library", {"track": None, "partition": PAPER}, 1.0,
+         (r"fewer goal sets \(partition\.n_u, n_h, n_v\) or a coarser grid \(grid\.dx, grid\.dy\), "
+          r"or switch the stage off \(stages\.hrl=false\)")),
+        ("library", {"track": None, "partition": PAPER, "learner": ValueIteration(chunk_nodes=10**7)}, 8.0,
+         r"smaller chunks \(low_level\.chunk_nodes\)"),
+        ("flat", {"track": "tiny", "partition": None, "learner": QLearning(n_cars=10**10)}, 24.0,
+         r"fewer cars \(low_level\.n_cars\), or switch the stage off \(stages\.flat=false\)"),
+        ("library", {"track": None, "partition": Partition(1, 1, 1), "learner": QLearning(n_cars=10**10)}, 24.0,
+         r"fewer cars \(low_level\.n_cars\), or switch the stage off \(stages\.hrl=false\)"),
+        ("abstract", {"track": None, "partition": Partition(1, 1, 1), "abstract": AbstractQLearning(n_cars=10**10)},
+         24.0, r"fewer cars \(abstract\.n_cars\), or switch the stage off \(stages\.hrl=false\)"),
+    ],
+    ids=["flat grid", "library goals", "vi chunks", "flat cars", "library cars", "abstract cars"],
+)
+def test_too_little_memory_names_the_estimate_and_the_setting(stage, args, available, fix):
+    args = dict(args)
+    track = {"m4": m4, "tiny": tiny}.get(args.pop("track"), lambda: None)()
+    spacing = SPEC_GRID if track is not tiny() else GridSpacing(dx=0.25, dy=0.25)
+    with pytest.raises(MemoryBudgetError) as info:
+        check_memory(track, spacing, args.pop("partition"), available=int(available * GiB), **args)
+    message = str(info.value)
+    assert isinstance(info.value, MemoryError)
+    assert re.search(rf"the {stage} stage {ESTIMATE}", message), message
+    assert f"only {available:.1f} GiB is available" in message
+    assert re.search(fix, message), message
+    estimate = float(re.search(r"needs about (\d+\.\d) GiB", message).group(1))
+    assert estimate > available
+
+
+def test_ten_billion_cars_are_terabytes_not_a_crash():
+    with pytest.raises(MemoryBudgetError, match=r"needs about \d{4,}\.\d GiB"):
+        check_memory(tiny(), GridSpacing(dx=0.25, dy=0.25), None, available=24 * GiB, learner=QLearning(n_cars=10**10))
