@@ -157,28 +157,32 @@ class AbstractQLearning:
                 lap_age[restart] = 0
             deciding = ended | failed
             if (step + 1) % 100 == 0:
-                log("abstract/laps", laps, step + 1)
-                log("abstract/failed_options", fails, step + 1)
-                log("abstract/epsilon", epsilon, step + 1)
-                log("perf/abstract_car_steps_per_s", (step + 1) * n / (time.perf_counter() - t0), step + 1)
+                log("laps", laps, step + 1)
+                log("failed_options", fails, step + 1)
+                log("epsilon", epsilon, step + 1)
+                log("car_steps_per_s", (step + 1) * n / (time.perf_counter() - t0), step + 1)
         self.stats = {"laps": laps, "failed_options": fails, "car_steps": self.n_steps * n}
         return policy
 
 
 def run_options(sim: TrackSim, executor: OptionExecutor, state: torch.Tensor, tile: torch.Tensor,
-                goal: torch.Tensor, step_limit: int, skip: torch.Tensor | None = None):
+                goal: torch.Tensor, step_limit: torch.Tensor | int):
     """Run option ``goal`` from each car until it leaves its tile, finishes, or is cut off (a loop over time).
 
-    ``skip (N,)`` marks cars not to run (they count as cut off). Returns ``(state, tile, finished, failed,
-    steps)``, each batched over the N cars.
+    Args:
+        step_limit: ``(N,)`` or one number: a car still in its option after this many steps is cut off
+            (0: not run at all).
+    Returns:
+        ``(state, tile, finished, failed, steps)``, each batched over the N cars.
     """
     n = state.shape[0]
+    limit = torch.as_tensor(step_limit).expand(n)
     finished = torch.zeros(n, dtype=torch.bool)
-    active = torch.ones(n, dtype=torch.bool) if skip is None else ~skip
     steps = torch.zeros(n, dtype=torch.long)
     state, tile = state.clone(), tile.clone()
-    idx = active.nonzero().flatten()
-    for _ in range(step_limit):
+    idx = (limit > 0).nonzero().flatten()
+    active = limit > 0
+    for _ in range(int(limit.max()) if n else 0):
         if len(idx) == 0:
             break
         s, k = state.index_select(0, idx), tile.index_select(0, idx)
@@ -188,91 +192,9 @@ def run_options(sim: TrackSim, executor: OptionExecutor, state: torch.Tensor, ti
         finished[idx] = out.finished
         done = out.advanced | out.finished
         active[idx] = ~done
-        idx = idx[~done]
+        keep = ~done & (steps[idx] < limit[idx])
+        idx = idx[keep]
     return state, tile, finished, active, steps
-
-
-@dataclass
-class AbstractDP:
-    """Dynamic programming on an abstract model estimated by running the options.
-
-    Forward, tile by tile from the start: every option is run from up to ``samples_per_cell`` entry states
-    of each goal cell reached so far (the first tile: the start state), which gives the next tile's entry
-    states. Backward, from the finish: ``C(k, c, g)`` is the mean over the samples of cell ``c`` of
-    ``min_g' V_g'(f_{k+1}(s')) + C(k + 1, c', g')`` at each outcome ``(c', s')`` of ``g`` (0 past the finish,
-    ``failure_cost`` when the option is cut off). A track's tiles only lead forward, so one backward pass
-    solves the model exactly. Cells no sample reached take the mean of their tile's sampled cells.
-
-    Attributes:
-        samples_per_cell: entry states kept per (tile, cell) for the model.
-        option_step_limit: an option still running after this many steps is cut off and fails.
-        failure_cost: cost recorded for a failed option.
-        seed: seed of the sample selection.
-    """
-
-    samples_per_cell: int = 2
-    option_step_limit: int = 100
-    failure_cost: float = 1000.0
-    seed: int = 0
-
-    def __post_init__(self):
-        _check_settings(self, ("samples_per_cell", "option_step_limit"))
-
-    def describe(self) -> dict:
-        return {"name": "dp", **{k: v for k, v in self.__dict__.items() if k != "stats"}}
-
-    def _keep(self, cell: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        """Indices of at most ``samples_per_cell`` random samples of each cell."""
-        order = torch.randperm(len(cell), generator=gen)
-        cell_sorted, perm = torch.sort(cell[order], stable=True)
-        first = torch.searchsorted(cell_sorted, cell_sorted, side="left")
-        rank = torch.arange(len(cell)) - first
-        return order[perm[rank < self.samples_per_cell]]
-
-    def learn(self, track: Track, library: OptionLibrary, log=lambda *a: None) -> AbstractPolicy:
-        gen = torch.Generator().manual_seed(self.seed)
-        frames = TrackFrames(track)
-        executor = OptionExecutor(library, frames)
-        sim = TrackSim(track)
-        n_cells, n_goals, n_tiles = library.partition.n_cells, library.n_goals, track.n_tiles
-        completion = torch.zeros(n_tiles, n_cells, n_goals, dtype=torch.float32)
-        policy = AbstractPolicy(completion, executor)
-        state, tile = sim.start(1)
-        cell = torch.zeros(1, dtype=torch.long)
-        model, car_steps = [], 0
-        for k in range(n_tiles):  # forward: a loop over tiles, batched over samples x options
-            n = state.shape[0]
-            s = state.repeat_interleave(n_goals, 0)
-            kk = tile.repeat_interleave(n_goals, 0)
-            goal = torch.arange(n_goals).repeat(n)
-            # an option whose own true cost from here exceeds the step limit would be cut off: skip running it
-            hopeless = (executor.true_costs(state, tile) >= self.option_step_limit).reshape(-1)
-            end, end_tile, finished, failed, steps = run_options(sim, executor, s, kk, goal, self.option_step_limit,
-                                                                 hopeless)
-            car_steps += int(steps.sum())
-            new_cell = executor.exit_cell(end, kk)
-            model.append((cell, end, end_tile.clamp(max=n_tiles - 1), new_cell, finished, failed))
-            advanced = (~finished & ~failed).nonzero().flatten()
-            keep = advanced[self._keep(new_cell[advanced], gen)]
-            state, tile, cell = end[keep], end_tile[keep], new_cell[keep]
-            log("abstract/model_samples", n, k)
-            if len(keep) == 0:
-                break
-        for k in reversed(range(len(model))):  # backward: exact on the sampled model
-            cell_k, end, end_tile, new_cell, finished, failed = model[k]
-            target = torch.zeros(len(end), dtype=torch.float32)
-            going = ~finished & ~failed
-            if bool(going.any()):
-                target[going] = policy.entry_value(end[going], end_tile[going], new_cell[going])
-            target = torch.where(failed, self.failure_cost, target).view(-1, n_goals)  # (n, G)
-            sums = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, target)
-            counts = torch.zeros(n_cells).index_add_(0, cell_k, torch.ones(len(cell_k)))
-            seen = counts > 0
-            completion[k, seen] = sums[seen] / counts[seen, None]
-            completion[k, ~seen] = completion[k, seen].mean(0)
-        self.stats = {"car_steps": car_steps, "model_tiles": len(model),
-                      "model_samples": sum(len(m[0]) for m in model)}
-        return policy
 
 
 class HRLController:

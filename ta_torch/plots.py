@@ -71,7 +71,7 @@ def _edge(pose: Pose) -> tuple[list[float], list[float]]:
 
 
 def _draw_tiles(track: Track, ax: Axes, fill: str, edge: str, alpha: float = 1.0) -> None:
-    for kind, pose in zip(track.tiles, track.entries):
+    for kind, pose in zip(track.tiles, track.entries, strict=True):
         xy = tile_outline(kind, pose)
         ax.fill([p[0] for p in xy], [p[1] for p in xy], facecolor=fill, edgecolor=edge, linewidth=0.8, alpha=alpha)
 
@@ -102,11 +102,11 @@ def plot_regions(track: Track, ax: Axes) -> Axes:
         ax: the axes to draw on (world metres, equal aspect).
     """
     _draw_tiles(track, ax, fill="0.92", edge="0.25")
-    for k, pose in enumerate(track.entries[1:], start=1):  # region boundaries between consecutive tiles
+    for pose in track.entries[1:]:  # region boundaries between consecutive tiles
         xs, ys = _edge(pose)
         ax.plot(xs, ys, color=REGION_EDGE, linewidth=1.5, zorder=2)
     size = 8 if track.n_tiles <= 20 else 6
-    for k, (kind, pose) in enumerate(zip(track.tiles, track.entries)):
+    for k, (kind, pose) in enumerate(zip(track.tiles, track.entries, strict=True)):
         x, y = _tile_centre(kind, pose)
         ax.text(x, y, f"{k}{kind}", ha="center", va="center", fontsize=size, color="0.2", zorder=3)
     _finish_line(track, ax)
@@ -149,7 +149,7 @@ def plot_laps(track: Track, laps: dict[str, dict], ax: Axes) -> Axes:
 
 def _track_figure(track: Track) -> Figure:
     xs, ys = [], []
-    for kind, pose in zip(track.tiles, track.entries):
+    for kind, pose in zip(track.tiles, track.entries, strict=True):
         for x, y in tile_outline(kind, pose):
             xs.append(x)
             ys.append(y)
@@ -187,16 +187,21 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
 
     Args:
         rows: one dict per partition with ``goal_sets``, ``hrl_steps`` (None: not finished), ``flat_steps``
-            (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``.
+            (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; an optional ``partition``
+            name labels each point.
         path: the PNG to write.
     """
-    rows = sorted(rows, key=lambda r: r["goal_sets"])
+    rows = sorted((r for r in rows if r.get("goal_sets")), key=lambda r: r["goal_sets"])
     fig = Figure(figsize=(10, 4), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     ax_steps, ax_time = fig.subplots(1, 2)
     done = [r for r in rows if r["hrl_steps"] is not None]
     ax_steps.plot([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done], "o-", color=LAP_COLOURS["hrl"],
                   label="HRL lap")
+    for r in done:
+        if "partition" in r:
+            ax_steps.annotate(r["partition"], (r["goal_sets"], r["hrl_steps"]), textcoords="offset points",
+                              xytext=(4, 4), fontsize=7)
     failed = [r for r in rows if r["hrl_steps"] is None]
     for r in failed:
         ax_steps.axvline(r["goal_sets"], color="tab:red", linestyle=":", linewidth=1)
@@ -211,9 +216,10 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
     ax_steps.set_title("lap length")
     ax_steps.legend(fontsize=8)
     goal_sets = [r["goal_sets"] for r in rows]
+    ticks = sorted(set(goal_sets))
     for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
                                ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
-        pts = [(g, r[key]) for g, r in zip(goal_sets, rows) if r.get(key) is not None and r[key] > 0]
+        pts = [(g, r[key]) for g, r in zip(goal_sets, rows, strict=True) if r.get(key) is not None and r[key] > 0]
         if pts:
             ax_time.plot([p[0] for p in pts], [p[1] for p in pts], "o-", color=colour, label=label)
     ax_time.set_xscale("log")
@@ -223,7 +229,7 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
     ax_time.set_title("learning time")
     ax_time.legend(fontsize=8)
     for ax in (ax_steps, ax_time):
-        ax.set_xticks(goal_sets, [str(g) for g in goal_sets])
+        ax.set_xticks(ticks, [str(g) for g in ticks])
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, linewidth=0.3, alpha=0.5)
     path = Path(path)

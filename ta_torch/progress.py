@@ -27,6 +27,10 @@ import contextvars
 import logging
 import time
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self from Python 3.11
 
 log = logging.getLogger("ta_torch.progress")
 
@@ -105,7 +109,7 @@ class Progress:
         self.closed = False
         self.start = self.last = clock()
 
-    def __enter__(self) -> Progress:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from omegaconf import OmegaConf
+
+if TYPE_CHECKING:
+    from typing_extensions import Self  # typing.Self from Python 3.11
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -33,7 +37,7 @@ class Board:
 
             self.writer = SummaryWriter(log_dir=str(Path(log_dir) / "tb"))
 
-    def __enter__(self) -> Board:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc) -> None:

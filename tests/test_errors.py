@@ -132,7 +132,7 @@ def test_bad_configs_fail_fast_in_total():
         (["low_level=foo"], MissingConfigException,
          r"(?s)Could not find 'low_level/foo'.*Available options in 'low_level':\s+qlearning\s+value_iteration"),
         (["partition=huge"], MissingConfigException,
-         r"(?s)Could not find 'partition/huge'.*Available options in 'partition':\s+paper\s+single"),
+         r"(?s)Could not find 'partition/huge'.*Available options in 'partition':.*\bpaper\s+single"),
         (["abstract=nope"], MissingConfigException,
          r"(?s)Could not find 'abstract/nope'.*Available options in 'abstract':\s+.*qlearning"),
         # a key that is not in the config: Hydra names it and says how to add it (then plan() refuses it)

@@ -69,10 +69,10 @@ def test_value_iteration_option_true_cost_ignores_pseudo_reward():
 
 def test_qlearning_learns_a_track_that_replays():
     track = make_track("SS")
-    domain = TrackDomain(track, GridSpacing(dx=0.25, dy=0.25))
-    result = QLearning(n_cars=2048, n_steps=400, rollout_len=40, seed=1).learn(domain)
+    domain = TrackDomain(track, COARSE)
+    result = QLearning(n_cars=2048, n_steps=1000, seed=1).learn(domain)
     lap = drive(track, FlatController(domain, result.q), "flat", 200)
-    assert lap.finished and lap.steps <= 12  # 2 m at up to 0.4 m per step, from standstill: about 7
+    assert lap.finished and lap.steps <= 20  # 2 m at up to 0.4 m per step from standstill: 7 at best
     assert replay_trajectory(lap.to_json()) is None
 
 

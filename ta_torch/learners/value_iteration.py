@@ -13,6 +13,7 @@ the greedy policy, ``V_true = 1 + P[a*] V_true`` with terminal cost 0 (SPEC sect
 from __future__ import annotations
 
 import time
+import warnings
 
 import torch
 
@@ -37,7 +38,10 @@ def _transition_matrix(domain, state, tile, banned_column: int) -> torch.Tensor:
     weight[banned] = torch.tensor([1.0] + [0.0] * (weight.shape[1] - 1))
     c = index.shape[1]
     crow = torch.arange(0, n * N_ACTIONS * c + 1, c, dtype=torch.int64)
-    return torch.sparse_csr_tensor(crow, index.reshape(-1), weight.reshape(-1), size=(n * N_ACTIONS, banned_column + 1))
+    with warnings.catch_warnings():  # "sparse CSR support is in beta": the CPU matmul used here is stable
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.sparse_csr_tensor(crow, index.reshape(-1), weight.reshape(-1),
+                                       size=(n * N_ACTIONS, banned_column + 1), check_invariants=False)
 
 
 def _backup(p: torch.Tensor, values: torch.Tensor, n_goals: int, cap: float):
@@ -81,8 +85,9 @@ def value_iteration(
     Values start from a lower bound (the least value of the block solved before, or the least terminal cost)
     and rise monotonically to the fixed point. A node that can never reach a terminal (say, a stopped car
     just off the track, which crashes back to a stop each step) rises by exactly one step per sweep forever;
-    when the set of nodes still rising that fast has not changed for ``patience`` sweeps while every other
-    value has settled, those nodes are set to ``cap``.
+    when the number of nodes rising that fast has not changed for ``patience`` sweeps, they are set to
+    ``cap`` at once (so that their neighbours stop leaning on them) and the sweeps go on until every value
+    has settled.
 
     Args:
         domain: an ``OptionDomain`` or ``TrackDomain``.
@@ -124,27 +129,28 @@ def value_iteration(
             values[block.nodes, g:] = warm[block.nodes, None]
         rising_before, stable = -1, 0
         for sweep in range(max_sweeps):
-            delta, rising, dp_ = 0.0, 0, 0.0
+            delta, rising, delta_policy, ups = 0.0, 0, 0.0, []
             for nodes, p in chunks:
                 _, v = _backup(p, values, g, cap)
                 moved = v - values[nodes]
                 up = moved >= 1.0 - tol
+                ups.append(up)
                 rising += int(up.any(1).sum())
                 delta = max(delta, float(moved.abs().masked_fill(up, 0.0).max()))
-                dp_ = max(dp_, float(moved[:, :g].abs().masked_fill(up[:, :g], 0.0).max()))
+                delta_policy = max(delta_policy, float(moved[:, :g].abs().masked_fill(up[:, :g], 0.0).max()))
                 values[nodes] = v
             sweeps_total += 1
             log("vi/max_delta", delta, sweeps_total)
-            log("vi/max_delta_p", dp_, sweeps_total)
+            log("vi/max_delta_policy", delta_policy, sweeps_total)
+            if delta < tol and rising == 0:
+                break
             stable = stable + 1 if rising == rising_before else 0
             rising_before = rising
-            if delta < tol and (rising == 0 or stable >= patience):
-                break
-        for nodes, p in chunks:
-            _, v = _backup(p, values, g, cap)
-            never = (v - values[nodes]) >= 1.0 - tol  # still rising: no terminal is reachable
-            capped_total += int(never.any(1).sum())
-            values[nodes] = v.masked_fill(never, cap)
+            if stable >= patience:  # the same nodes keep rising by a step a sweep: no terminal is reachable
+                for (nodes, _), up in zip(chunks, ups):
+                    capped_total += int(up.any(1).sum())
+                    values[nodes] = values[nodes].masked_fill(up, cap)
+                stable, rising_before = 0, -1
         for nodes, p in chunks:  # action costs consistent with the final (capped) values
             q, _ = _backup(p, values, g, cap)
             q_table[:, nodes] = q.clamp(max=cap).permute(2, 0, 1)

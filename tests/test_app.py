@@ -1,0 +1,75 @@
+"""The Hydra app: every config composes, and a short end-to-end run writes what SPEC sections 6-7 promise."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from reference_sim import replay_trajectory
+from ta_torch.app import CONF_DIR, plan, run
+
+GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
+          for name in ("track", "low_level", "partition", "abstract")}
+TINY = ["grid.dx=0.25", "grid.dy=0.25", "partition=single", "threads=1", "figures=false"]
+
+
+def _cfg(overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts if o != "custom"])
+def test_every_config_group_option_composes_and_plans(group, option):
+    cfg = _cfg([f"{group}={option}"])
+    p = plan(cfg)
+    assert p.track.n_tiles >= 1
+
+
+def test_custom_track_takes_any_tile_string():
+    p = plan(_cfg(["track=custom", "track.tiles=SSRSSRSSSLSS"]))
+    assert p.track.tiles == "SSRSSRSSSLSS" and not p.track.closed
+    assert plan(_cfg(["track.tiles=SSLSSRSS"])).track.name == "SSLSSRSS"  # not "m1" once the tiles differ
+
+
+def test_end_to_end_run_writes_results_and_trajectories_that_replay(tmp_path):
+    cfg = _cfg(["track.tiles=SSLSSR", f"library.dir={tmp_path / 'lib'}", *TINY])
+    results = run(cfg, tmp_path / "run")
+    on_disk = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert on_disk["track"] == "SSLSSR"
+    for stage in ("flat", "hrl"):
+        block = on_disk[stage]
+        assert {"steps", "finished", "cpu_s", "wall_s"} <= set(block)
+        traj = json.loads((tmp_path / "run" / "trajectories" / f"{stage}.json").read_text())
+        assert traj["policy"] == stage and traj["track"] == "SSLSSR"
+        assert len(traj["states"]) == len(traj["actions"]) + 1
+        if traj["finished"]:
+            assert traj["steps"] == len(traj["actions"]) == block["steps"]
+            assert replay_trajectory(traj) is None
+        else:
+            assert block["steps"] is None
+    assert results["flat"]["finished"] and results["hrl"]["finished"]
+    assert on_disk["regret"] == pytest.approx(
+        (on_disk["hrl"]["steps"] - on_disk["flat"]["steps"]) / on_disk["hrl"]["steps"])
+    assert on_disk["speedup"] > 0
+    assert on_disk["config"]["track"]["tiles"] == "SSLSSR"
+    assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
+
+
+def test_a_switched_off_stage_is_absent(tmp_path):
+    cfg = _cfg(["track.tiles=SSS", "stages.hrl=false", "tensorboard=false", *TINY])
+    results = run(cfg, tmp_path)
+    assert "hrl" not in results and "regret" not in results and "speedup" not in results
+    assert not (tmp_path / "trajectories" / "hrl.json").exists()
+
+
+def test_transfer_reuses_the_library_without_relearning(tmp_path):
+    lib = f"library.dir={tmp_path / 'lib'}"
+    first = run(_cfg(["track.tiles=SSLS", "stages.flat=false", "tensorboard=false", lib, *TINY]), tmp_path / "a")
+    assert first["hrl"]["library"]["loaded"] is False
+    second = run(_cfg(["track.tiles=SRSSRS", "stages.flat=false", "tensorboard=false", lib, *TINY]), tmp_path / "b")
+    assert second["hrl"]["library"]["loaded"] is True
+    assert second["hrl"]["library"]["path"] == first["hrl"]["library"]["path"]
+    assert second["hrl"]["finished"]
