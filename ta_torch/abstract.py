@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from ta_torch.frames import TrackFrames
+from ta_torch.learners.base import check_rates
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
 from ta_torch.track import Track
@@ -92,11 +93,7 @@ class AbstractQLearning:
 
     def __post_init__(self):
         _check_settings(self, ("n_cars", "n_steps", "option_step_limit", "lap_step_limit"))
-        if not 0 < self.alpha <= 1:
-            raise AbstractError(f"abstract.alpha must be in (0, 1]; got {self.alpha}")
-        for key in ("epsilon_start", "epsilon_end"):
-            if not 0 <= getattr(self, key) <= 1:
-                raise AbstractError(f"abstract.{key} must be in [0, 1]; got {getattr(self, key)}")
+        check_rates("abstract", self, AbstractError)
 
     def describe(self) -> dict:
         return {"name": "qlearning", **{k: v for k, v in self.__dict__.items() if k != "stats"}}
@@ -198,25 +195,44 @@ def run_options(sim: TrackSim, executor: OptionExecutor, state: torch.Tensor, ti
 
 
 class HRLController:
-    """Greedy hierarchical execution: pick an option at each tile entry, follow it until the tile changes."""
+    """Greedy hierarchical execution: pick an option at each tile entry, follow it until the tile changes.
 
-    def __init__(self, policy: AbstractPolicy):
+    An option still running after ``option_step_limit`` steps in its tile is cut off as failed (SPEC 4): the car
+    then picks again from where it is, among the options of that tile that have not failed it yet.
+    """
+
+    def __init__(self, policy: AbstractPolicy, option_step_limit: int = 100):
         self.policy = policy
         self.executor = policy.executor
+        self.option_step_limit = option_step_limit
 
     def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None:
         self.tile = torch.full_like(tile, -1)
-        self.prev_state = state
         self.goal = torch.zeros_like(tile)
+        self.cell = torch.zeros_like(tile)
+        self.age = torch.zeros_like(tile)
+        self.failed = torch.zeros(len(tile), self.policy.completion.shape[2], dtype=torch.bool)
         self.goals: list[int] = []
+        self.cutoffs = 0
 
     def act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         entering = tile != self.tile
+        stuck = ~entering & (self.age >= self.option_step_limit)
         if bool(entering.any()):
             left = (tile - 1).clamp(min=0)
-            cell = torch.where(tile > 0, self.executor.exit_cell(state, left), 0)
-            chosen = self.policy.choose(state, tile, cell)
-            self.goal = torch.where(entering, chosen, self.goal)
+            self.cell = torch.where(entering, torch.where(tile > 0, self.executor.exit_cell(state, left), 0), self.cell)
+            self.failed[entering] = False
+        if bool(stuck.any()):
+            self.failed[stuck, self.goal[stuck]] = True
+            self.failed[self.failed.all(1)] = False  # every option failed here: let them all try again
+            self.cutoffs += int(stuck.sum())
+        decide = entering | stuck
+        if bool(decide.any()):
+            scores = self.executor.true_costs(state, tile) + self.policy.completion[tile, self.cell]
+            chosen = scores.masked_fill(self.failed, float("inf")).argmin(1)
+            self.goal = torch.where(decide, chosen, self.goal)
+            self.age = torch.where(decide, 0, self.age)
             self.goals.append(int(self.goal[0]))
         self.tile = tile.clone()
+        self.age = self.age + 1
         return self.executor.act(state, tile, self.goal)

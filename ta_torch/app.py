@@ -143,7 +143,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool) -> dict:
     library, loaded = obtain_library(p, board, reuse)
     policy, times = _timed(lambda: p.abstract.learn(p.track, library, log=board.scalar_fn("abstract")))
     _check_finite("abstract", policy.completion)
-    controller = HRLController(policy)
+    controller = HRLController(policy, getattr(p.abstract, "option_step_limit", 100))
     lap = drive(p.track, controller, "hrl", p.max_steps)
     lap.save(out_dir / "trajectories" / "hrl.json")
     board.scalar("hrl/lap_steps", lap.steps if lap.finished else -1, 0)
@@ -153,7 +153,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool) -> dict:
         "abstract": {**p.abstract.describe(), **getattr(p.abstract, "stats", {})},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "stats": library.stats},
-        "partition": p.partition.name, "options": controller.goals,
+        "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
     }
 
 

@@ -398,8 +398,8 @@ class LibraryWarmup(Callback):
 
         job_cfg.stages.flat = False  # only the library is needed here
         p = plan(job_cfg)
-        if job_cfg.threads is not None:
-            torch.set_num_threads(job_cfg.threads)
+        # the warm-up runs alone, before the jobs: it may use every core, whatever threads each job gets
+        torch.set_num_threads(max(torch.get_num_threads(), job_cfg.threads or 1))
         with Board(None, heartbeat=True) as board:
             _, loaded = obtain_library(p, board, reuse=True)
         log.info("library warm-up: %s %s; every job loads it", "loaded" if loaded else "learned", p.library_path)

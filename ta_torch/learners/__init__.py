@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ta_torch.learners.base import LowLevelResult, no_log
+from ta_torch.learners.base import LowLevelResult, check_rates, no_log
 from ta_torch.learners.qlearning import q_learning
 from ta_torch.learners.value_iteration import value_iteration
 
@@ -56,11 +56,7 @@ class QLearning:
         for key in ("n_cars", "n_steps", "rollout_len"):
             if getattr(self, key) < 1:
                 raise LearnerError(f"low_level.{key} must be >= 1; got {getattr(self, key)}")
-        if not 0 < self.alpha <= 1:
-            raise LearnerError(f"low_level.alpha must be in (0, 1]; got {self.alpha}")
-        for key in ("epsilon_start", "epsilon_end"):
-            if not 0 <= getattr(self, key) <= 1:
-                raise LearnerError(f"low_level.{key} must be in [0, 1]; got {getattr(self, key)}")
+        check_rates("low_level", self, LearnerError)
 
     def describe(self) -> dict:
         return {"name": "qlearning", **asdict(self)}

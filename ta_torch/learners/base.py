@@ -57,3 +57,12 @@ def greedy(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
 def greedy_value(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
     masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
     return masked.amin(-1)
+
+
+def check_rates(group: str, obj, error: type[ValueError]) -> None:
+    """Refuse a step size ``alpha`` outside ``(0, 1]`` and exploration rates outside ``[0, 1]``."""
+    if not 0 < obj.alpha <= 1:
+        raise error(f"{group}.alpha must be in (0, 1]; got {obj.alpha}")
+    for key in ("epsilon_start", "epsilon_end"):
+        if not 0 <= getattr(obj, key) <= 1:
+            raise error(f"{group}.{key} must be in [0, 1]; got {getattr(obj, key)}")

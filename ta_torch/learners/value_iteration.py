@@ -48,8 +48,10 @@ def _backup(p: torch.Tensor, values: torch.Tensor, n_goals: int, cap: float):
     """One Bellman backup of a chunk: returns ``(q (n, A, G), v (n, W))``; W = G or 2G with true values."""
     qq = (p @ values).add_(1.0).view(-1, N_ACTIONS, values.shape[1])
     q = qq[..., :n_goals]
-    best = (q - ACTION_PREFERENCE[None, :, None]).argmin(1)  # (n, G): the action greedy execution takes
-    v = q.gather(1, best[:, None]).squeeze(1)
+    # the action greedy execution takes; min(dim) returns values and indices in one fast pass (argmin over
+    # a middle dimension is several times slower on CPU)
+    shifted, best = (q - ACTION_PREFERENCE[None, :, None]).min(1)  # (n, G)
+    v = shifted + ACTION_PREFERENCE[best]
     if values.shape[1] > n_goals:
         v = torch.cat([v, qq[..., n_goals:].gather(1, best[:, None]).squeeze(1)], 1)
     return q, v.clamp_(max=cap)

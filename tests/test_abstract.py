@@ -1,0 +1,62 @@
+"""The abstract MDP: both learners on small tracks, the relativised outcome cache, and option cut-offs."""
+
+from __future__ import annotations
+
+import torch
+
+from reference_sim import replay_trajectory
+from test_frames import _random_library
+from ta_torch.abstract import AbstractPolicy, AbstractQLearning, HRLController
+from ta_torch.abstract_dp import AbstractDP, tile_context
+from ta_torch.domain import GridSpacing
+from ta_torch.evaluate import drive
+from ta_torch.frames import TrackFrames
+from ta_torch.learners import ValueIteration
+from ta_torch.options import OptionExecutor, learn_library
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.track import make_track
+
+_LIB = {}
+
+
+def _library():
+    if not _LIB:
+        _LIB["lib"] = learn_library(GridSpacing(dx=0.125, dy=0.125), Partition(3, 1, 1), PseudoReward(),
+                                    ValueIteration())
+    return _LIB["lib"]
+
+
+def test_tile_context_mirrors_right_turns():
+    tiles = "SLRRSL"
+    assert [tile_context(tiles, k) for k in range(len(tiles))] == ["SL", "LR", "LL", "LS", "SL", "LF"]
+
+
+def test_dp_learns_a_lap_that_replays_and_reuses_outcomes_across_tiles():
+    track = make_track("SSSSSSSSLSS")
+    learner = AbstractDP(samples_per_cell=2)
+    policy = learner.learn(track, _library())
+    lap = drive(track, HRLController(policy), "hrl", 400)
+    assert lap.finished and replay_trajectory(lap.to_json()) is None
+    # straights followed by straights share one context: their entry states are simulated once
+    assert learner.stats["distinct_simulated"] < learner.stats["model_samples"]
+    assert set(learner.stats["contexts"]) == {"SS", "SL", "LS", "SF"}
+
+
+def test_abstract_qlearning_learns_a_lap_that_replays():
+    track = make_track("SSLSS")
+    learner = AbstractQLearning(n_cars=256, n_steps=300, seed=2)
+    policy = learner.learn(track, _library())
+    assert learner.stats["laps"] > 0
+    lap = drive(track, HRLController(policy), "hrl", 400)
+    assert lap.finished and replay_trajectory(lap.to_json()) is None
+
+
+def test_a_stuck_option_is_cut_off_and_another_is_chosen():
+    library = _random_library(Partition(2, 3, 1), seed=5)
+    track = make_track("SSS")
+    completion = torch.zeros(track.n_tiles, library.partition.n_cells, library.n_goals)
+    policy = AbstractPolicy(completion, OptionExecutor(library, TrackFrames(track)))
+    controller = HRLController(policy, option_step_limit=3)
+    drive(track, controller, "hrl", 60)
+    assert controller.cutoffs > 0
+    assert len(controller.goals) > track.n_tiles  # it chose again after each cut-off
