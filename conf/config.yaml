@@ -31,6 +31,11 @@ library:
   path: null             # an explicit library file (transfer); null: dir / name-from-hash
   reuse: true            # load a matching library instead of learning it again
 
+checkpoint:              # long learning stages save their state periodically; the same command resumes them
+  enabled: true
+  dir: outputs/checkpoints   # one file per stage, named by a hash of what defines its result
+  every_s: 60.0          # seconds between checkpoints
+
 tensorboard: true
 figures: true            # figures/regions.png (the regions) and figures/laps.png (the greedy laps), also in TensorBoard
 progress:

@@ -7,6 +7,8 @@ TensorBoard events into its output directory (SPEC section 7).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -18,6 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from ta_torch.abstract import HRLController
+from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.evaluate import FlatController, drive, regret
 from ta_torch.io import atomic_write_json
@@ -110,9 +113,18 @@ def _check_finite(stage: str, *tensors: torch.Tensor) -> None:
                                      "(lower the learning rate or check the grid and pseudo-reward settings)")
 
 
-def run_flat(p: Plan, board: Board, out_dir: Path) -> dict:
+def _checkpoint(cfg: DictConfig, name: str, key: dict) -> Checkpoint:
+    """The checkpoint of a stage, named by a hash of what defines its result (see ``checkpoint.py``)."""
+    if not OmegaConf.select(cfg, "checkpoint.enabled", default=False):
+        return Checkpoint(None)
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return Checkpoint(Path(cfg.checkpoint.dir) / f"{name}-{digest}.safetensors", float(cfg.checkpoint.every_s),
+                      digest)
+
+
+def run_flat(p: Plan, board: Board, out_dir: Path, checkpoint: Checkpoint | None = None) -> dict:
     domain = TrackDomain(p.track, p.spacing)
-    result, times = _timed(lambda: p.low_level.learn(domain, log=board.scalar_fn("flat")))
+    result, times = _timed(lambda: p.low_level.learn(domain, log=board.scalar_fn("flat"), checkpoint=checkpoint))
     _check_finite("flat", result.q)
     lap = drive(p.track, FlatController(domain, result.q), "flat", p.max_steps)
     lap.save(out_dir / "trajectories" / "flat.json")
@@ -124,14 +136,15 @@ def run_flat(p: Plan, board: Board, out_dir: Path) -> dict:
             "nodes": domain.n_nodes, "q_mib": q_bytes / 2**20, **result.stats}
 
 
-def obtain_library(p: Plan, board: Board, reuse: bool):
+def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | None = None):
     """Load the run's option library if a matching one exists, else learn it and save it atomically."""
     path = p.library_path
     if reuse and path.exists():
         lib = load_library(path, p.spacing, p.partition, p.pseudo, p.low_level.describe())
         log.info("option library: loaded %s (learned in %.1f s CPU)", path, lib.stats.get("cpu_s", float("nan")))
         return lib, True
-    lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"))
+    lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
+                        checkpoint=checkpoint)
     for kind, opts in lib.sets.items():
         _check_finite(f"option library ({kind})", opts.q, opts.v_true)
     save_library(lib, path)
@@ -139,8 +152,8 @@ def obtain_library(p: Plan, board: Board, reuse: bool):
     return lib, False
 
 
-def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool) -> dict:
-    library, loaded = obtain_library(p, board, reuse)
+def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
+    library, loaded = obtain_library(p, board, reuse, checkpoint)
     policy, times = _timed(lambda: p.abstract.learn(p.track, library, log=board.scalar_fn("abstract")))
     _check_finite("abstract", policy.completion)
     controller = HRLController(policy, getattr(p.abstract, "option_step_limit", 100))
@@ -176,10 +189,14 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
     with Board(out_dir if cfg.tensorboard else None, heartbeat=True) as board:
         if cfg.stages.flat:
             with progress.scope("flat"):
-                results["flat"] = run_flat(p, board, out_dir)
+                key = {"track": [p.track.tiles, list(cfg.track.start)], "grid": dict(cfg.grid),
+                       "learner": p.low_level.describe(), "threads": cfg.threads}
+                results["flat"] = run_flat(p, board, out_dir, _checkpoint(cfg, "flat", key))
         if cfg.stages.hrl:
             with progress.scope("hrl"):
-                results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse)
+                lib_ckpt = _checkpoint(cfg, Path(p.library_path.name).stem, {"library": str(p.library_path.name),
+                                                                               "threads": cfg.threads})
+                results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
         if cfg.stages.flat and cfg.stages.hrl:
             results["regret"] = regret(results["hrl"]["steps"], results["flat"]["steps"])
             abstract_cpu = results["hrl"]["cpu_s"]

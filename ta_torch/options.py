@@ -56,13 +56,20 @@ class OptionLibrary:
 
 
 def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner,
-                  log: Logger = no_log) -> OptionLibrary:
-    """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``)."""
+                  log: Logger = no_log, checkpoint=None) -> OptionLibrary:
+    """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``).
+
+    ``checkpoint`` (a ``checkpoint.Checkpoint``): each option set checkpoints beside it and a killed run resumes.
+    """
+    from ta_torch.checkpoint import Checkpoint
+
+    checkpoint = checkpoint or Checkpoint(None)
     sets, stats = {}, {}
     for kind in TILE_KINDS:
         domain = OptionDomain(kind == "L", spacing, partition, pseudo)
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        result = learner.learn(domain, true_values=True, log=lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s))
+        result = learner.learn(domain, true_values=True, log=lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s),
+                               checkpoint=checkpoint.child(kind))
         stats[kind] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, **result.stats}
         sets[kind] = OptionSet(kind, result.q, result.v_true, domain.grid)
     stats["cpu_s"] = sum(stats[k]["cpu_s"] for k in TILE_KINDS)

@@ -99,7 +99,7 @@ def test_loaded_library_gives_the_learned_librarys_lap(tmp_path):
     assert ha == hb
 
 
-def _nan_learn(self, domain, true_values=False, log=None):
+def _nan_learn(self, domain, true_values=False, log=None, checkpoint=None):
     q = torch.full((domain.n_goals, domain.n_nodes, 9), float("nan"))
     v_true = torch.full((domain.n_goals, domain.n_nodes), float("nan")) if true_values else None
     return LowLevelResult(q, v_true, {})

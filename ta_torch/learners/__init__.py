@@ -36,8 +36,9 @@ class ValueIteration:
     def describe(self) -> dict:
         return {"name": "value_iteration", **asdict(self)}
 
-    def learn(self, domain, true_values: bool = False, log=no_log) -> LowLevelResult:
-        return value_iteration(domain, self.max_sweeps, self.tol, self.chunk_nodes, true_values=true_values, log=log)
+    def learn(self, domain, true_values: bool = False, log=no_log, checkpoint=None) -> LowLevelResult:
+        return value_iteration(domain, self.max_sweeps, self.tol, self.chunk_nodes, true_values=true_values, log=log,
+                               checkpoint=checkpoint)
 
 
 @dataclass
@@ -61,9 +62,9 @@ class QLearning:
     def describe(self) -> dict:
         return {"name": "qlearning", **asdict(self)}
 
-    def learn(self, domain, true_values: bool = False, log=no_log) -> LowLevelResult:
+    def learn(self, domain, true_values: bool = False, log=no_log, checkpoint=None) -> LowLevelResult:
         return q_learning(domain, self.n_cars, self.n_steps, self.alpha, self.epsilon_start, self.epsilon_end,
-                          self.rollout_len, true_values=true_values, seed=self.seed, log=log)
+                          self.rollout_len, true_values=true_values, seed=self.seed, log=log, checkpoint=checkpoint)
 
 
 __all__ = ["LearnerError", "LowLevelResult", "QLearning", "ValueIteration"]

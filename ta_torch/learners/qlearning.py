@@ -14,6 +14,7 @@ import time
 
 import torch
 
+from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, interpolate, spread_
 from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, LowLevelResult, Logger, no_log
@@ -42,6 +43,7 @@ def q_learning(
     cap: float = DEFAULT_CAP,
     log: Logger = no_log,
     log_every: int = 100,
+    checkpoint: Checkpoint | None = None,
 ) -> LowLevelResult:
     """Learn a domain's Q-grids by batched Q-learning.
 
@@ -54,7 +56,10 @@ def q_learning(
         rollout_len: steps before a car restarts at a new uniform state.
         true_values: also learn the true cost of each goal's greedy policy.
         seed: seed of this learner's own ``torch.Generator``.
+        checkpoint: where to save the whole learning state periodically and resume from it; a resumed run
+            ends with the same result as an uninterrupted one.
     """
+    checkpoint = checkpoint or Checkpoint(None)
     gen = torch.Generator().manual_seed(seed)
     g, m = domain.n_goals, domain.n_nodes
     q = torch.zeros(g, m, N_ACTIONS, dtype=torch.float32)
@@ -64,8 +69,15 @@ def q_learning(
     goal = torch.randint(0, g, (n_cars,), generator=gen)
     age = torch.zeros(n_cars, dtype=torch.long)
     cars = torch.arange(n_cars)
-    t0, td_sum = time.perf_counter(), 0.0
-    for step in range(n_steps):
+    t0, td_sum, first = time.perf_counter(), 0.0, 0
+    saved = checkpoint.load()
+    if saved is not None:
+        tensors, counters = saved
+        q, state, tile, goal, age = (tensors[k] for k in ("q", "state", "tile", "goal", "age"))
+        q_true = tensors.get("q_true")
+        gen.set_state(tensors["generator"])
+        first, td_sum = counters["step"], counters["td_sum"]
+    for step in range(first, n_steps):
         epsilon = epsilon_start + (epsilon_end - epsilon_start) * step / max(n_steps - 1, 1)
         corners = domain.locate(state, tile)
         costs = interpolate(q, corners)  # (G, N, A)
@@ -102,13 +114,21 @@ def q_learning(
             elapsed = time.perf_counter() - t0
             log("qlearning/td_error", td_sum / log_every, step + 1)
             log("qlearning/epsilon", epsilon, step + 1)
-            log("perf/updates_per_s", (step + 1) * n_cars / elapsed, step + 1)
+            log("perf/updates_per_s", (step + 1 - first) * n_cars / elapsed, step + 1)
             td_sum = 0.0
+        if checkpoint.due():
+            tensors = {"q": q, "state": state, "tile": tile, "goal": goal, "age": age,
+                       "generator": gen.get_state()}
+            if q_true is not None:
+                tensors["q_true"] = q_true
+            checkpoint.save(tensors, {"step": step + 1, "td_sum": td_sum})
     v_true = None
     if q_true is not None:
         best = (q.masked_fill(_node_stall(domain, m), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
         v_true = q_true.gather(-1, best).squeeze(-1)
-    return LowLevelResult(q, v_true, {"updates": n_steps * n_cars, "wall_s": time.perf_counter() - t0})
+    checkpoint.clear()
+    return LowLevelResult(q, v_true, {"updates": n_steps * n_cars, "resumed_at": first,
+                                      "wall_s": time.perf_counter() - t0})
 
 
 def _node_stall(domain, m: int) -> torch.Tensor:

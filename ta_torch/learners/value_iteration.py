@@ -17,6 +17,7 @@ import warnings
 
 import torch
 
+from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import ACTIONS, stall_mask
 from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, LowLevelResult, Logger, no_log
 from ta_torch.sim import N_ACTIONS
@@ -81,6 +82,7 @@ def value_iteration(
     true_values: bool = False,
     patience: int = 15,
     log: Logger = no_log,
+    checkpoint: Checkpoint | None = None,
 ) -> LowLevelResult:
     """Solve a domain by value iteration.
 
@@ -99,6 +101,7 @@ def value_iteration(
         cap: value of nodes that reach no terminal.
         true_values: also compute each goal's greedy true cost (for options).
         patience: sweeps the set of ever-rising nodes must stay unchanged before they are capped.
+        checkpoint: where to save values and counters between sweeps and resume from (same result).
         log: ``log(tag, value, step)`` for learning curves.
     """
     g, m, t = domain.n_goals, domain.n_nodes, domain.n_terminal
@@ -119,18 +122,44 @@ def value_iteration(
     lower = torch.cat([domain.terminal_cost.amin(0), torch.zeros(width - g)]) if true_values else \
         domain.terminal_cost.amin(0)
     sweeps_total, block_sweeps, capped_total, t0 = 0, [], 0, time.perf_counter()
-    for block in domain.blocks():
+    checkpoint = checkpoint or Checkpoint(None)
+    blocks = domain.blocks()
+    first_block, first_sweep, rising_before, stable = 0, 0, -1, 0
+    resumed_at = 0  # sweeps already done when this process started (0: not resumed)
+    saved = checkpoint.load()
+    if saved is not None:
+        tensors, counters = saved
+        values, lower = tensors["values"], tensors["lower"]
+        q_table = tensors.get("q_table", q_table)
+        first_block, first_sweep = counters["block"], counters["sweep"]
+        rising_before, stable = counters["rising_before"], counters["stable"]
+        sweeps_total, block_sweeps, capped_total = counters["sweeps"], counters["block_sweeps"], counters["capped"]
+        resumed_at = sweeps_total
+
+    def save(block: int, sweep: int) -> None:
+        tensors = {"values": values, "lower": lower}
+        if len(blocks) > 1:  # a single block fills its action costs only at the end
+            tensors["q_table"] = q_table
+        checkpoint.save(tensors, {"block": block, "sweep": sweep, "rising_before": rising_before, "stable": stable,
+                                  "sweeps": sweeps_total, "block_sweeps": block_sweeps, "capped": capped_total})
+
+    for b, block in enumerate(blocks):
+        if b < first_block:
+            continue
         chunks = []
         for start in range(0, len(block.nodes), chunk_nodes):
             sl = slice(start, start + chunk_nodes)
             chunks.append((block.nodes[sl], _transition_matrix(domain, block.state[sl], block.tile[sl], m + t)))
-        if warm is None:
-            values[block.nodes] = lower
-        else:
-            values[block.nodes, :g] = (warm[block.nodes, None] + top).clamp(max=cap)
-            values[block.nodes, g:] = warm[block.nodes, None]
-        rising_before, stable = -1, 0
-        for sweep in range(max_sweeps):
+        resuming = b == first_block and first_sweep > 0
+        if not resuming:
+            rising_before, stable = -1, 0
+            if warm is None:
+                values[block.nodes] = lower
+            else:
+                values[block.nodes, :g] = (warm[block.nodes, None] + top).clamp(max=cap)
+                values[block.nodes, g:] = warm[block.nodes, None]
+        sweep = first_sweep - 1 if resuming else -1
+        for sweep in range(first_sweep if resuming else 0, max_sweeps):
             delta, rising, delta_policy, ups = 0.0, 0, 0.0, []
             for nodes, p in chunks:
                 _, v = _backup(p, values, g, cap)
@@ -153,13 +182,19 @@ def value_iteration(
                     capped_total += int(up.any(1).sum())
                     values[nodes] = values[nodes].masked_fill(up, cap)
                 stable, rising_before = 0, -1
+            if checkpoint.due():
+                save(b, sweep + 1)
         for nodes, p in chunks:  # action costs consistent with the final (capped) values
             q, _ = _backup(p, values, g, cap)
             q_table[:, nodes] = q.clamp(max=cap).permute(2, 0, 1)
         block_sweeps.append(sweep + 1)
         lower = values[block.nodes].amin(0)
+        if checkpoint.due() and b + 1 < len(blocks):
+            save(b + 1, 0)
+    checkpoint.clear()
     log("vi/sweeps", sweeps_total, sweeps_total)
     v_true = values[:m, g:].t().contiguous() if true_values else None
     stats = {"sweeps": sweeps_total, "max_block_sweeps": max(block_sweeps), "capped_nodes": capped_total,
+             "resumed_at": resumed_at,
              "wall_s": time.perf_counter() - t0}
     return LowLevelResult(q_table, v_true, stats)
