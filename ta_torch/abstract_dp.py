@@ -23,7 +23,7 @@ import torch
 from ta_torch.abstract import AbstractPolicy, _check_settings, run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.options import OptionExecutor, OptionLibrary
-from ta_torch.sim import HEADING_STEP, TrackSim
+from ta_torch.sim import TrackSim
 from ta_torch.track import Track, make_track
 
 _SWAP = str.maketrans("LR", "RL")
@@ -113,7 +113,7 @@ class AbstractDP:
 
     def _keep(self, cell: torch.Tensor, key: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Indices of distinct keys, at most ``samples_per_cell`` random ones per cell."""
-        key_unique, first = _first_of_each(key)
+        _, first = _first_of_each(key)
         order = first[torch.randperm(len(first), generator=gen)]
         cell_sorted, perm = torch.sort(cell[order], stable=True)
         rank = torch.arange(len(order)) - torch.searchsorted(cell_sorted, cell_sorted, side="left")
@@ -222,4 +222,4 @@ def _first_of_each(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return unique, first
 
 
-__all__ = ["AbstractDP", "tile_context", "snap", "HEADING_STEP"]
+__all__ = ["AbstractDP", "snap", "tile_context"]

@@ -24,7 +24,7 @@ from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.evaluate import FlatController, drive, regret
 from ta_torch.io import atomic_write_json
-from ta_torch.library import LibraryError, defining_metadata, library_name, load_library, save_library
+from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
 from ta_torch.options import learn_library
 from ta_torch.partition import Partition, PseudoReward
@@ -65,7 +65,7 @@ def _instantiate(cfg: DictConfig, group: str, choices: str):
         raise ConfigError(f"config group {group!r} is missing or has no _target_; choose one of {choices}")
     try:
         return instantiate(node)
-    except Exception as err:  # Hydra wraps the constructor's own error; surface the message
+    except Exception as err:  # noqa: BLE001 - Hydra wraps the constructor's own error; surface its message
         cause = err.__cause__ or err
         if isinstance(cause, ImportError):  # a _target_ that names no class
             raise ConfigError(f"{group}._target_={node['_target_']!r} cannot be imported; "
@@ -172,8 +172,6 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
 
 def run(cfg: DictConfig, out_dir: Path | str) -> dict:
     """Run the stages of ``cfg``; write results.json, trajectories and TensorBoard events into ``out_dir``."""
-    import json
-
     from ta_torch import progress
 
     out_dir = Path(out_dir)

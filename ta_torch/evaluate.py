@@ -10,6 +10,7 @@ from typing import Protocol
 import torch
 
 from ta_torch.domain import TrackDomain
+from ta_torch.io import atomic_write_text
 from ta_torch.learners.base import action_costs, greedy
 from ta_torch.sim import TrackSim
 from ta_torch.track import Track
@@ -40,8 +41,6 @@ class Lap:
                 "finished": self.finished, "steps": self.steps}
 
     def save(self, path: Path) -> None:
-        from ta_torch.io import atomic_write_text
-
         atomic_write_text(Path(path), json.dumps(self.to_json()))
 
 

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import torch
-
 from reference_sim import replay_trajectory
 from test_frames import _random_library
+
 from ta_torch.abstract import AbstractPolicy, AbstractQLearning, HRLController
 from ta_torch.abstract_dp import AbstractDP, tile_context
 from ta_torch.domain import GridSpacing

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
-
 from reference_sim import replay_trajectory
+
 from ta_torch.app import CONF_DIR, plan, run
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))

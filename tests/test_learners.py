@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import torch
-
 from reference_sim import replay_trajectory
+
 from ta_torch.domain import ACTIONS, GridSpacing, OptionDomain, TrackDomain, stall_mask
 from ta_torch.evaluate import FlatController, drive
 from ta_torch.grid import interpolate

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from reference_sim import ADVANCE, CRASH, FINISH, RefTrack, beyond_exit, exit_coords
-from reference_sim import Mismatch, replay_trajectory
+from reference_sim import ADVANCE, CRASH, FINISH, Mismatch, RefTrack, beyond_exit, exit_coords, replay_trajectory
 from reference_sim import option_step as ref_option_step
 from reference_sim import step as ref_step
+
 from ta_torch.sim import TrackSim, option_step
 from ta_torch.track import STANDARD_TRACKS, TrackError, make_track, standard_track
 

@@ -9,9 +9,9 @@ import pytest
 import torch
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-
 from reference_sim import CRASH, RefTrack, inside
 from reference_sim import step as ref_step
+
 from ta_torch.sim import TrackSim
 from ta_torch.track import STANDARD_TRACKS, TrackError, make_track, standard_track
 

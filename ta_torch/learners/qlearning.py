@@ -17,7 +17,7 @@ import torch
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, interpolate, spread_
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, LowLevelResult, Logger, no_log
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log
 from ta_torch.sim import N_ACTIONS
 
 
