@@ -34,13 +34,13 @@ class AbstractPolicy:
     completion: torch.Tensor  # (K, n_cells, G)
     executor: OptionExecutor
 
-    def choose(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
-        """Greedy options ``(N,)`` for cars entering ``tile`` through ``cell`` at ``state``."""
-        return (self.executor.true_costs(state, tile) + self.completion[tile, cell]).argmin(1)
+    def scores(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
+        """``V_g(f_k(s)) + C(k, c, g)`` of every option for cars entering ``tile`` through ``cell``, ``(N, G)``."""
+        return self.executor.true_costs(state, tile) + self.completion[tile, cell]
 
     def entry_value(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
         """``min_g V_g(f_k(s)) + C(k, c, g)``, ``(N,)``."""
-        return (self.executor.true_costs(state, tile) + self.completion[tile, cell]).amin(1)
+        return self.scores(state, tile, cell).amin(1)
 
 
 def _average_update_(completion: torch.Tensor, entry: torch.Tensor, target: torch.Tensor, alpha: float) -> None:
@@ -118,8 +118,7 @@ class AbstractQLearning:
             epsilon = self.epsilon_start + (self.epsilon_end - self.epsilon_start) * step / max(self.n_steps - 1, 1)
             if bool(deciding.any()):
                 idx = deciding.nonzero().flatten()
-                scores = executor.true_costs(state[idx], tile[idx]) + completion[tile[idx], cell[idx]]
-                greedy = scores.argmin(1)
+                greedy = policy.scores(state[idx], tile[idx], cell[idx]).argmin(1)
                 random = torch.randint(0, n_goals, (len(idx),), generator=gen)
                 explore = torch.rand(len(idx), generator=gen) < epsilon
                 goal[idx] = torch.where(explore, random, greedy)
@@ -228,7 +227,7 @@ class HRLController:
             self.cutoffs += int(stuck.sum())
         decide = entering | stuck
         if bool(decide.any()):
-            scores = self.executor.true_costs(state, tile) + self.policy.completion[tile, self.cell]
+            scores = self.policy.scores(state, tile, self.cell)
             chosen = scores.masked_fill(self.failed, float("inf")).argmin(1)
             self.goal = torch.where(decide, chosen, self.goal)
             self.age = torch.where(decide, 0, self.age)

@@ -71,6 +71,3 @@ class Checkpoint:
         if self.path is not None:
             self.path.unlink(missing_ok=True)
 
-
-def generator_state(gen: torch.Generator) -> torch.Tensor:
-    return gen.get_state().clone()

@@ -59,8 +59,3 @@ class TrackFrames:
         lx, ly = local[:, 0], m * local[:, 1]
         h = wrap_index(self.heading_index.index_select(0, tile) + m * heading_index(local[:, 2]))
         return torch.stack([ox + c * lx - s * ly, oy + s * lx + c * ly, h * HEADING_STEP, local[:, 3]], dim=1)
-
-    def local_heading(self, heading: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
-        """World headings ``(N,)`` -> option-frame headings (rad) in the frame of ``tile``."""
-        rel = wrap_index(self.mirror(tile) * (heading_index(heading) - self.heading_index.index_select(0, tile)))
-        return rel * HEADING_STEP

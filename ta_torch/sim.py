@@ -50,10 +50,6 @@ def heading_index(heading: torch.Tensor) -> torch.Tensor:
     return wrap_index(torch.round(heading / HEADING_STEP))
 
 
-def speed_index(speed: torch.Tensor) -> torch.Tensor:
-    return torch.round(speed / SPEED_STEP)
-
-
 class Move(NamedTuple):
     """Steps 1-3 of the SPEC: the attempted move, before legality."""
 

@@ -148,20 +148,6 @@ def exit_margin(ex: torch.Tensor, ey: torch.Tensor) -> torch.Tensor:
     return torch.minimum(ex, HALF_WIDTH + 2 * EPS - ey.abs())
 
 
-def inside_straight(lx: torch.Tensor, ly: torch.Tensor) -> torch.Tensor:
-    """Points inside a straight tile (boundaries included), any shape."""
-    return straight_margin(lx, ly) >= 0
-
-
-def inside_turn(lx: torch.Tensor, ly: torch.Tensor) -> torch.Tensor:
-    """Points inside a left turn (use mirrored ``ly`` for a right turn), boundaries included."""
-    return turn_margin(lx, ly) >= 0
-
-
-def inside_tile(lx: torch.Tensor, ly: torch.Tensor, is_turn: torch.Tensor | bool) -> torch.Tensor:
-    return tile_margin(lx, ly, is_turn) >= 0
-
-
 def beyond_exit(ex: torch.Tensor, ey: torch.Tensor) -> torch.Tensor:
     """Ahead of the exit edge and at most half a track width to either side."""
     return exit_margin(ex, ey) > 0

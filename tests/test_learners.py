@@ -10,6 +10,7 @@ from ta_torch.evaluate import FlatController, drive
 from ta_torch.grid import interpolate
 from ta_torch.learners import QLearning, ValueIteration
 from ta_torch.learners.base import DEFAULT_CAP
+from ta_torch.learners.qlearning import _node_stall as node_stall_mask
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.track import make_track
 
@@ -32,10 +33,7 @@ def _bellman_residual(domain, q: torch.Tensor) -> float:
 
 
 def _node_stall(domain) -> torch.Tensor:
-    speed = torch.zeros(domain.n_nodes, dtype=torch.float64)
-    for block in domain.blocks():
-        speed[block.nodes] = block.state[:, 3]
-    return stall_mask(speed)[None]
+    return node_stall_mask(domain, domain.n_nodes)
 
 
 def test_value_iteration_flat_is_bellman_consistent_and_its_lap_replays():

@@ -54,10 +54,6 @@ def greedy(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
     return (masked - ACTION_PREFERENCE.to(costs.dtype)).argmin(-1)
 
 
-def greedy_value(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-    masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
-    return masked.amin(-1)
-
 
 def check_rates(group: str, obj, error: type[ValueError]) -> None:
     """Refuse a step size ``alpha`` outside ``(0, 1]`` and exploration rates outside ``[0, 1]``."""
