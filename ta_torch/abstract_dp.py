@@ -1,17 +1,17 @@
 """The second abstract learner: dynamic programming on an abstract model estimated by running the options.
 
-Forward, tile by tile from the start: every option is run from up to ``samples_per_cell`` entry states
-of each goal cell reached so far (tile 0: the start state); the outcomes give the next tile's entry states.
-Backward, from the finish: ``C(k, c, g)`` is the mean over the samples of cell ``c`` of
+Forward, tile by tile from the start: every option's outcome is read from up to ``samples_per_cell`` entry
+states of each goal cell reached so far (tile 0: the start state); the outcomes give the next tile's entry
+states. Backward, from the finish: ``C(k, c, g)`` is the mean over the samples of cell ``c`` of
 ``min_g' V_g'(f_{k+1}(s')) + C(k + 1, c', g')`` at each outcome ``(c', s')`` of ``g`` (0 past the finish,
 ``failure_cost`` when the option is cut off). A track only leads forward, so one backward pass solves the
 sampled model exactly (the fixed point Algorithm 1 approaches by sampling).
 
 Relativisation pays twice here. Model samples are snapped to the value grid's nodes, and an option's
-outcome from a local entry state depends only on the tile's *context*: its type (a right turn is a mirrored
-left turn) and what follows it (a straight, a turn the same or the other way, or the finish). So each
-distinct (context, snapped entry state) is simulated once, for all options, and reused by every tile of
-that context: on a track of long straights the model costs a few distinct states, not one per tile.
+outcome from a local entry state depends only on the tile's *context* (``option_model``). So the outcomes
+are read from one table per context, shared by every tile of that context and, when the tables are built
+once per library (``option_model.obtain_model``, the app's default), by every track. Without such tables
+(``model=None``) each distinct (context, snapped entry state) is simulated when first reached, once per run.
 """
 
 from __future__ import annotations
@@ -20,64 +20,12 @@ from dataclasses import dataclass
 
 import torch
 
-from ta_torch.abstract import AbstractPolicy, _check_settings, run_options
+from ta_torch.abstract import AbstractError, AbstractPolicy, _check_settings
 from ta_torch.frames import TrackFrames
+from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, first_of_each, snap, tile_context
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
-from ta_torch.track import Track, make_track
-
-_SWAP = str.maketrans("LR", "RL")
-
-
-def tile_context(tiles: str, k: int) -> str:
-    """Tile ``k`` and its successor (``F``: the finish) as seen from ``k``'s option frame, e.g. ``"LS"``."""
-    pair = tiles[k] + (tiles[k + 1] if k + 1 < len(tiles) else "F")
-    return pair.translate(_SWAP) if pair[0] == "R" else pair
-
-
-class _Context:
-    """A two-tile (or one-tile, before the finish) track standing in for every tile of one context."""
-
-    def __init__(self, context: str, library: OptionLibrary):
-        self.track = make_track(context.rstrip("F"), closed=False)
-        self.sim = TrackSim(self.track)
-        self.frames = TrackFrames(self.track)
-        self.executor = OptionExecutor(library, self.frames)
-        self.grid = library.sets["S" if context[0] == "S" else "L"].grid
-        self.keys = torch.empty(0, dtype=torch.long)
-        self.table: dict[str, torch.Tensor] = {}
-
-    def append(self, keys: torch.Tensor, outcomes: dict) -> None:
-        """Add outcomes of new keys; storage grows by doubling, so appends cost O(1) amortised."""
-        n_old, n_new = len(self.keys), len(keys)
-        for name, value in outcomes.items():
-            store = self.table.get(name)
-            if store is None or store.shape[0] < n_old + n_new:
-                grown = value.new_empty((max(2 * (n_old + n_new), 64), *value.shape[1:]))
-                if store is not None:
-                    grown[:n_old] = store[:n_old]
-                self.table[name] = store = grown
-            store[n_old:n_old + n_new] = value
-        self.keys = torch.cat([self.keys, keys])
-        self.sorted_keys, self.sort_order = torch.sort(self.keys)
-
-    def lookup(self, keys: torch.Tensor) -> dict:
-        pos = self.sort_order[torch.searchsorted(self.sorted_keys, keys)]
-        return {name: value.index_select(0, pos) for name, value in self.table.items()}
-
-
-def snap(local: torch.Tensor, grid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Option-frame states ``(N, 4)`` -> the nearest grid nodes' states (positions on every ``cells``-th node)
-    and their flat node index (the key)."""
-    idx = [torch.round((local[:, d] - grid.low[d]) / grid.spacing[d]).long() for d in range(4)]
-    idx[0], idx[1] = torch.round(idx[0] / cells).long() * cells, torch.round(idx[1] / cells).long() * cells
-    idx[0], idx[1] = idx[0].clamp(0, grid.size[0] - 1), idx[1].clamp(0, grid.size[1] - 1)
-    idx[2] = torch.remainder(idx[2], grid.size[2])
-    key = ((idx[0] * grid.size[1] + idx[1]) * grid.size[2] + idx[2]) * grid.size[3] + idx[3]
-    snapped = local.clone()
-    snapped[:, 0] = grid.low[0] + idx[0] * grid.spacing[0]
-    snapped[:, 1] = grid.low[1] + idx[1] * grid.spacing[1]
-    return snapped, key
+from ta_torch.track import Track
 
 
 @dataclass
@@ -94,6 +42,8 @@ class AbstractDP:
         snap_cells: model samples sit on every ``snap_cells``-th grid node in x and y (coarser: more reuse).
         failure_cost: cost recorded for a failed option.
         seed: seed of the sample selection.
+        precompute: the app builds every context's outcome table once per library and saves it beside the
+            library (``option_model``); false: options are simulated from the states reached, in every run.
     """
 
     samples_per_cell: int = 1
@@ -104,84 +54,63 @@ class AbstractDP:
     failure_cost: float = 1000.0
     seed: int = 0
     threads: int | None = 1
+    precompute: bool = True
 
     def __post_init__(self):
         _check_settings(self, ("samples_per_cell", "option_step_limit", "stuck_slack", "snap_cells"))
+        if not isinstance(self.precompute, bool):
+            raise AbstractError(f"abstract.precompute must be true or false; got {self.precompute!r}")
 
     def describe(self) -> dict:
         return {"name": "dp", **{k: v for k, v in self.__dict__.items() if k != "stats"}}
 
+    @property
+    def model_settings(self) -> ModelSettings:
+        """The settings an option's simulated outcome depends on (they name the stored tables)."""
+        return ModelSettings(self.option_step_limit, self.stuck_slack, self.prune_margin, self.snap_cells)
+
     def _keep(self, cell: torch.Tensor, key: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Indices of distinct keys, at most ``samples_per_cell`` random ones per cell."""
-        _, first = _first_of_each(key)
+        _, first = first_of_each(key)
         order = first[torch.randperm(len(first), generator=gen)]
         cell_sorted, perm = torch.sort(cell[order], stable=True)
         rank = torch.arange(len(order)) - torch.searchsorted(cell_sorted, cell_sorted, side="left")
         return order[perm[rank < self.samples_per_cell]]
 
-    def _outcomes(self, ctx: _Context, local: torch.Tensor, key: torch.Tensor, n_goals: int) -> dict:
-        """Outcomes of every option from each (snapped) state, simulated once per distinct key."""
-        new = (~torch.isin(key, ctx.keys)).nonzero().flatten()
-        if len(new):
-            new = new[_first_of_each(key[new])[1]]
-            start = ctx.frames.to_world(local[new], torch.zeros(len(new), dtype=torch.long))
-            ctx.append(key[new], self._simulate(ctx, start, n_goals))
-        return ctx.lookup(key)
-
-    def _simulate(self, ctx: _Context, start: torch.Tensor, n_goals: int) -> dict:
-        n = start.shape[0]
-        s = start.repeat_interleave(n_goals, 0)
-        tile = torch.zeros(n * n_goals, dtype=torch.long)
-        goal = torch.arange(n_goals).repeat(n)
-        # An option is expected to take V_g(s) steps (its true cost); on the track it can take longer only
-        # when it lands past its exit outside the next tile and crashes there, again and again. Cut it off
-        # after ``stuck_slack`` steps more than expected (and never later than the step limit).
-        # Options more than ``prune_margin`` steps slower here than the fastest are not explored (they count as
-        # failed from this sample): one would have to save that much downstream to be chosen.
-        costs = ctx.executor.true_costs(start, tile[:n])
-        expected = costs.reshape(-1)
-        limit = (expected.ceil() + self.stuck_slack).clamp(max=self.option_step_limit)
-        hopeless = expected >= self.option_step_limit
-        if self.prune_margin is not None:
-            hopeless |= (costs > costs.amin(1, keepdim=True) + self.prune_margin).reshape(-1)
-        limit = torch.where(hopeless, 0, limit).long()
-        end, end_tile, finished, failed, _ = run_options(ctx.sim, ctx.executor, s, tile, goal, limit)
-        cell = ctx.executor.exit_cell(end, tile)
-        going = ~finished & ~failed
-        nxt = ctx.frames.to_local(end, end_tile.clamp(max=ctx.track.n_tiles - 1))
-        # every option's true cost from each outcome, in the next tile's frame: (n * G, G)
-        onward = torch.full((n * n_goals, n_goals), self.failure_cost)
-        if bool(going.any()) and ctx.track.n_tiles > 1:
-            onward[going] = ctx.executor.true_costs(end[going], end_tile[going])
-        return {"finished": finished.view(n, n_goals), "failed": failed.view(n, n_goals),
-                "cell": cell.view(n, n_goals), "next": nxt.view(n, n_goals, 4),
-                "onward": onward.view(n, n_goals, n_goals)}
-
-    def learn(self, track: Track, library: OptionLibrary, log=lambda *a: None) -> AbstractPolicy:
+    def learn(self, track: Track, library: OptionLibrary, log=lambda *a: None,
+              model: dict[str, ContextModel] | None = None) -> AbstractPolicy:
+        """Solve the abstract MDP of ``track``; ``model``: outcome tables by context (``option_model``), used and
+        extended in place; contexts missing from it are simulated as they are reached."""
+        for name, table in (model or {}).items():
+            if table.settings != self.model_settings:
+                raise OptionModelError(f"option model {name} was built with {table.settings}, but abstract has "
+                                       f"{self.model_settings}")
         threads = torch.get_num_threads()
         if self.threads is not None:
             torch.set_num_threads(self.threads)
         try:
-            return self._learn(track, library, log)
+            return self._learn(track, library, log, dict(model or {}))
         finally:
             torch.set_num_threads(threads)
 
-    def _learn(self, track: Track, library: OptionLibrary, log) -> AbstractPolicy:
+    def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractPolicy:
         gen = torch.Generator().manual_seed(self.seed)
         frames = TrackFrames(track)
         executor = OptionExecutor(library, frames)
         n_cells, n_goals, n_tiles = library.partition.n_cells, library.n_goals, track.n_tiles
         completion = torch.zeros(n_tiles, n_cells, n_goals, dtype=torch.float32)
-        contexts: dict[str, _Context] = {}
         start_state, start_tile = TrackSim(track).start(1)
         local = frames.to_local(start_state, start_tile)
         cell = torch.zeros(1, dtype=torch.long)
-        model = []
+        model, read, simulated = [], {}, 0
         for k in range(n_tiles):  # forward: a loop over tiles, batched over samples x options
             name = tile_context(track.tiles, k)
-            ctx = contexts.get(name) or contexts.setdefault(name, _Context(name, library))
+            ctx = contexts.get(name) or contexts.setdefault(name, ContextModel(name, library, self.model_settings))
             local, key = snap(local, ctx.grid, self.snap_cells)
-            out = self._outcomes(ctx, local, key, n_goals)
+            online = ctx.online
+            out = ctx.lookup(local, key)
+            simulated += ctx.online - online
+            read.setdefault(name, []).append(key)
             model.append((cell, out))
             going = (~out["finished"] & ~out["failed"]).reshape(-1)
             if k + 1 == n_tiles or not bool(going.any()):
@@ -209,17 +138,9 @@ class AbstractDP:
             # a cell no sample reached: the worst of its tile's sampled cells (never optimistic)
             completion[k, ~seen] = completion[k, seen].amax(0)
         self.stats = {"model_tiles": len(model), "model_samples": sum(len(m[0]) for m in model),
-                      "distinct_simulated": sum(len(c.keys) for c in contexts.values()),
-                      "contexts": sorted(contexts)}
+                      "distinct_entries": sum(len(torch.unique(torch.cat(keys))) for keys in read.values()),
+                      "simulated": simulated, "contexts": sorted(read)}
         return AbstractPolicy(completion, executor)
-
-
-def _first_of_each(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Distinct keys and the index of the first occurrence of each."""
-    unique, inverse = torch.unique(key, return_inverse=True)
-    first = torch.full((len(unique),), len(key), dtype=torch.long).scatter_reduce_(
-        0, inverse, torch.arange(len(key)), reduce="amin")
-    return unique, first
 
 
 __all__ = ["AbstractDP", "snap", "tile_context"]

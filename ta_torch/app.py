@@ -20,12 +20,14 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from ta_torch.abstract import HRLController
+from ta_torch.abstract_dp import AbstractDP
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.evaluate import FlatController, drive, regret
 from ta_torch.io import atomic_write_json
 from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
+from ta_torch.option_model import model_dir, obtain_model, track_contexts
 from ta_torch.options import learn_library
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.tb import Board
@@ -152,9 +154,21 @@ def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | 
     return lib, False
 
 
+def obtain_option_model(p: Plan, library, contexts=None):
+    """The DP learner's outcome tables for the track's contexts (``option_model``): loaded from beside the library,
+    or built and saved. ``(None, None)`` for learners that use none."""
+    if not isinstance(p.abstract, AbstractDP) or not p.abstract.precompute:
+        return None, None
+    settings = p.abstract.model_settings
+    contexts = track_contexts(p.track.tiles) if contexts is None else contexts
+    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info)
+
+
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, loaded = obtain_library(p, board, reuse, checkpoint)
-    policy, times = _timed(lambda: p.abstract.learn(p.track, library, log=board.scalar_fn("abstract")))
+    model, model_info = obtain_option_model(p, library)
+    extra = {} if model is None else {"model": model}
+    policy, times = _timed(lambda: p.abstract.learn(p.track, library, log=board.scalar_fn("abstract"), **extra))
     _check_finite("abstract", policy.completion)
     controller = HRLController(policy, getattr(p.abstract, "option_step_limit", 100))
     lap = drive(p.track, controller, "hrl", p.max_steps)
@@ -166,6 +180,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "abstract": {**p.abstract.describe(), **getattr(p.abstract, "stats", {})},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "stats": library.stats},
+        **({"option_model": model_info} if model_info is not None else {}),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
     }
 

@@ -135,10 +135,19 @@ def library_parts(spacing: GridSpacing, partition: Partition, learner=None) -> l
 
 
 def abstract_parts(spacing: GridSpacing, partition: Partition, abstract) -> list[Part]:
-    """The abstract stage's cars (the library it reads is counted in the library stage)."""
+    """The abstract stage's cars, or the DP's option model (the library it reads is counted in the library stage)."""
     n_cars = getattr(abstract, "n_cars", None)
     if n_cars is None:
-        return []
+        if not getattr(abstract, "precompute", False):
+            return []
+        # 8 context tables of (entry, option) outcomes (two flags, a cell, a float64 end state), bounded by the
+        # straight grid's nodes with |h| < 90 deg and v > 0; and one build batch of option runs
+        g = partition.n_cells
+        grid = spacing.tile_grid(False)
+        band = grid.size[1] * grid.size[2] * grid.size[3] * round(0.4 / spacing.dx + 1) // 2
+        tables = 8 * band * g * (2 + 8 + 32)
+        batch = cars_bytes(300_000 // g * g, 1, 0)
+        return [Part("option model tables", tables, GRID_FIX), Part("option model build batch", batch, GRID_FIX)]
     per_car = cars_bytes(n_cars, partition.n_cells, ABSTRACT_CAR_GOAL_BYTES)
     return [Part(f"{n_cars} cars", per_car, "fewer cars (abstract.n_cars)")]
 

@@ -175,6 +175,11 @@ def _library(hrl: dict | None) -> dict:
     return (hrl or {}).get("library") or {}
 
 
+def _model_cpu(hrl: dict | None) -> float | None:
+    """CPU seconds of the DP's option model (the outcome tables of the track's contexts), built or loaded."""
+    return ((hrl or {}).get("option_model") or {}).get("cpu_s")
+
+
 def _borrowed_note(jobs: list[Job], baselines: Baselines) -> str:
     borrowed = sorted({j.track for j in jobs if j.stage("flat") is None and baselines.for_job(j) is not None})
     return (f"Regret and speed-up of {', '.join(borrowed)} use a flat baseline from another job or --baseline."
@@ -200,17 +205,20 @@ def tables_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
         paper = PAPER_HRL.get(job.track) if job.tiles in _TRACK_NAMES else None
         t2_rows.append([
             _plain(job.track), _steps(hrl), _seconds(hrl["cpu_s"]), _seconds(lib.get("cpu_s")),
-            _plain(lib.get("loaded")), _percent(baselines.regret(job)), _times(baselines.speedup(job)),
+            _seconds(_model_cpu(hrl)), _plain(lib.get("loaded")), _percent(baselines.regret(job)), _times(baselines.speedup(job)),
             _plain(paper[0] if paper else None), _seconds(paper[1] if paper else None),
             _percent(paper[2] if paper else None), _times(paper[3] if paper else None),
         ])
     t1 = Table("Table 1: flat baseline", ["track", "steps", "CPU s", "wall s", "paper steps", "paper CPU s"],
                t1_rows, "table1_baseline.csv", "" if t1_rows else "The flat stage was off in every job.")
     t2 = Table("Table 2: HRL (termination approximation)",
-               ["track", "steps", "CPU s (abstract stage)", "library CPU s", "library loaded", "regret", "speed-up",
+               ["track", "steps", "CPU s (abstract stage)", "library CPU s", "option model CPU s", "library loaded",
+                "regret", "speed-up",
                 "paper steps", "paper CPU s", "paper regret", "paper speed-up"],
                t2_rows, "table2_hrl.csv",
-               "Speed-up: flat CPU s / abstract-stage CPU s; the option library is learned once and reused. "
+               "Speed-up: flat CPU s / abstract-stage CPU s. The option library, and the DP's option model (every "
+               "option's outcome from every entry node of each tile context the track uses), are built once and "
+               "reused by every track. "
                + _borrowed_note(jobs, baselines))
     return [t1, t2]
 
@@ -243,7 +251,7 @@ def coarseness_rows(jobs: list[Job], baselines: Baselines) -> list[dict]:
             "job": job, "track": job.track, "partition": _partition_name(job), "goal_sets": _goal_sets(job),
             "hrl": hrl, "hrl_steps": hrl["steps"] if hrl.get("finished") else None,
             "flat_steps": flat["steps"] if flat and flat.get("finished") else None,
-            "library_cpu_s": _library(hrl).get("cpu_s"), "abstract_cpu_s": hrl["cpu_s"],
+            "library_cpu_s": _library(hrl).get("cpu_s"), "model_cpu_s": _model_cpu(hrl), "abstract_cpu_s": hrl["cpu_s"],
             "regret": baselines.regret(job),
         })
     return sorted(rows, key=lambda r: (r["goal_sets"] or 0, r["partition"]))
@@ -253,14 +261,15 @@ def coarseness_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
     rows = coarseness_rows(jobs, baselines)
     tracks = sorted({r["track"] for r in rows})
     table_rows = [[_plain(r["partition"]), _plain(r["goal_sets"]), _steps(r["hrl"]), _seconds(r["library_cpu_s"]),
-                   _seconds(r["abstract_cpu_s"]), _percent(r["regret"]),
+                   _seconds(r["model_cpu_s"]), _seconds(r["abstract_cpu_s"]), _percent(r["regret"]),
                    _plain(r["flat_steps"]) if r["flat_steps"] is not None else (NONE, "")]
                   for r in rows]
     note = f"Track {', '.join(tracks)}. " + (_borrowed_note(jobs, baselines) if any(
         r["flat_steps"] is not None for r in rows) else "Regret needs a flat baseline of the same track: "
         "run with stages.flat=true, or pass --baseline.")
     return [Table("Coarseness of the termination-set partition",
-                  ["partition", "goal sets", "HRL steps", "library CPU s", "abstract CPU s", "regret", "flat steps"],
+                  ["partition", "goal sets", "HRL steps", "library CPU s", "option model CPU s", "abstract CPU s",
+                   "regret", "flat steps"],
                   table_rows, "coarseness.csv", note)]
 
 
@@ -274,6 +283,7 @@ def transfer_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
         rows.append([
             _plain(job.track), _plain(len(job.tiles)), _seconds(hrl["cpu_s"] if hrl else None), _steps(hrl),
             _seconds(flat["cpu_s"] if flat else None), _steps(flat), _plain(lib.get("loaded") if hrl else None),
+            _plain(", ".join((hrl or {}).get("option_model", {}).get("built", [])) or NONE),
             _times(baselines.speedup(job)), _percent(baselines.regret(job)),
         ])
     if len(libraries) == 1:
@@ -282,7 +292,7 @@ def transfer_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
         note = f"The jobs used {len(libraries)} option libraries: " + ", ".join(f"`{p}`" for p in sorted(libraries))
     return [Table("Transfer: one option library, many tracks",
                   ["track", "tiles", "abstract CPU s", "HRL steps", "flat CPU s", "flat steps", "library loaded",
-                   "speed-up", "regret"],
+                   "model contexts built", "speed-up", "regret"],
                   rows, "transfer.csv", note + " " + _borrowed_note(jobs, baselines))]
 
 
@@ -380,8 +390,8 @@ class SweepReport(Callback):
 
 
 class LibraryWarmup(Callback):
-    """Before the jobs start, learn (or load) the option library they will all share, so that parallel jobs load
-    it instead of each learning it. Skipped when the sweep varies a key that defines the library (then each job
+    """Before the jobs start, learn (or load) the option library they will all share, and the DP learner's option
+    model of every tile context, so that parallel jobs load them instead of each building them. Skipped when the sweep varies a key that defines the library (then each job
     needs its own), when the HRL stage is off, or when ``library.reuse`` is false."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
@@ -393,7 +403,8 @@ class LibraryWarmup(Callback):
             return
         import torch
 
-        from ta_torch.app import obtain_library, plan
+        from ta_torch.app import obtain_library, obtain_option_model, plan
+        from ta_torch.option_model import CONTEXTS
         from ta_torch.tb import Board
 
         job_cfg.stages.flat = False  # only the library is needed here
@@ -401,8 +412,11 @@ class LibraryWarmup(Callback):
         # the warm-up runs alone, before the jobs: it may use every core, whatever threads each job gets
         torch.set_num_threads(max(torch.get_num_threads(), job_cfg.threads or 1))
         with Board(None, heartbeat=True) as board:
-            _, loaded = obtain_library(p, board, reuse=True)
+            library, loaded = obtain_library(p, board, reuse=True)
         log.info("library warm-up: %s %s; every job loads it", "loaded" if loaded else "learned", p.library_path)
+        _, model = obtain_option_model(p, library, CONTEXTS)  # every context: the jobs' tracks may use any
+        if model is not None:
+            log.info("option model warm-up: built %s, loaded %s (%s)", model["built"], model["loaded"], model["dir"])
 
 
 def main(argv: list[str] | None = None) -> None:

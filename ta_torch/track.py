@@ -17,6 +17,7 @@ import torch
 # Geometry of the tile types in their local frame (metres).
 HALF_WIDTH = 0.5  # the track is 1 m wide
 TURN_CENTRE_Y = 1.5  # a left turn bends around (0, 1.5)
+START_X = 0.05  # the start state lies this far into tile 0 (SPEC section 2)
 TURN_R_IN, TURN_R_OUT = 1.0, 2.0
 # Boundaries count as inside; a small tolerance keeps nodes and points on walls inside (SPEC section 4).
 EPS = 1e-9
@@ -93,8 +94,8 @@ class Track:
         return sum(CENTRE_LINE[t] for t in self.tiles)
 
     def start_state(self) -> tuple[float, float, float, float]:
-        """The SPEC start state: tile 0, local (0.05, 0), heading along the track, velocity 0."""
-        p = self.start.compose(0.05, 0.0, 0.0)
+        """The SPEC start state: tile 0, local (START_X, 0), heading along the track, velocity 0."""
+        p = self.start.compose(START_X, 0.0, 0.0)
         return (p.x, p.y, self.start.heading, 0.0)
 
     def tile_table(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:

@@ -38,7 +38,7 @@ def test_dp_learns_a_lap_that_replays_and_reuses_outcomes_across_tiles():
     lap = drive(track, HRLController(policy), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
     # straights followed by straights share one context: their entry states are simulated once
-    assert learner.stats["distinct_simulated"] < learner.stats["model_samples"]
+    assert learner.stats["simulated"] == learner.stats["distinct_entries"] < learner.stats["model_samples"]
     assert set(learner.stats["contexts"]) == {"SS", "SL", "LS", "SF"}
 
 

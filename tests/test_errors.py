@@ -64,6 +64,7 @@ BAD_CONFIGS = [
     case("low_level.max_sweeps=0", ValueError, r"low_level\.max_sweeps must be >= 1; got 0"),
     case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps must be >= 1; got 0"),
     case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit must be an integer >= 1; got 0"),
+    case("abstract.precompute=maybe", ValueError, r"abstract\.precompute must be true or false; got 'maybe'"),
     case(["abstract=qlearning", "abstract.n_steps=0"], ValueError, r"abstract\.n_steps must be an integer >= 1; got 0"),
     # memory
     case(["low_level=qlearning", "low_level.n_cars=10000000000"], MemoryBudgetError,

@@ -178,12 +178,14 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
         results["hrl"] = {"steps": hrl[0], "finished": hrl[0] is not None, "cpu_s": hrl[1], "wall_s": hrl[1],
                           "partition": partition,
                           "library": {"path": "lib.safetensors", "loaded": True, "cpu_s": hrl[2]}}
+        if len(hrl) > 3:
+            results["hrl"]["option_model"] = {"built": [], "loaded": ["SS"], "cpu_s": hrl[3]}
     (folder / name).mkdir(parents=True)
     (folder / name / "results.json").write_text(json.dumps(results))
 
 
 def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_not_finished(tmp_path):
-    _job(tmp_path, "0_track=m1", STANDARD_TRACKS["m1"], flat=(20, 10.0), hrl=(25, 1.0, 50.0), regret=0.2,
+    _job(tmp_path, "0_track=m1", STANDARD_TRACKS["m1"], flat=(20, 10.0), hrl=(25, 1.0, 50.0, 7.0), regret=0.2,
          speedup=10.0)
     _job(tmp_path, "1_track=m2", STANDARD_TRACKS["m2"], flat=(None, 30.0), hrl=(None, 2.0, 50.0), regret=None,
          speedup=15.0)
@@ -192,7 +194,7 @@ def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_no
     md = write_report(tmp_path, "tables").read_text()
     assert "| m1 | 20 | 10.0 | 10.0 | 20 | 600 |" in md
     assert "| m2 | not finished | 30.0 | 30.0 | 75 | 3350 |" in md
-    assert "| m1 | 25 | 1.0 | 50.0 | True | 20% | 10.0x | 23 | 60.0 | 13% | 10.0x |" in md
+    assert "| m1 | 25 | 1.0 | 50.0 | 7.0 | True | 20% | 10.0x | 23 | 60.0 | 13% | 10.0x |" in md
     assert "| m2 | not finished |" in md and "| m3 | 130 |" in md
     assert "| m4 |" not in md and "1 jobs have no results.json" in md and "3_track=m4" in md
     t1 = _csv(tmp_path / "table1_baseline.csv")

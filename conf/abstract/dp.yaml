@@ -7,3 +7,4 @@ snap_cells: 1            # model samples on every n-th grid node (coarser: more 
 failure_cost: 1000.0
 seed: ${seed}
 threads: 1               # the stage's batches are small: more threads mostly spin
+precompute: true         # outcome tables of every tile context, built once per library and saved beside it

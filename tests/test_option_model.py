@@ -1,0 +1,103 @@
+"""Option models: the entry band covers every entry state, stored tables give the same DP as simulating, files."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+from test_abstract import _library
+
+from ta_torch.abstract_dp import AbstractDP
+from ta_torch.frames import TrackFrames
+from ta_torch.option_model import (
+    ContextModel,
+    ModelSettings,
+    OptionModelError,
+    entry_band,
+    model_dir,
+    obtain_model,
+    snap,
+    track_contexts,
+)
+from ta_torch.sim import TrackSim
+from ta_torch.track import make_track
+
+
+@pytest.mark.parametrize("tiles", ["SS", "SL", "LS", "LR"])
+def test_every_state_entering_a_tile_snaps_into_its_entry_band(tiles):
+    """Random cars in tile 0 take random actions; every one that enters tile 1 lands on a band node."""
+    library = _library()
+    track = make_track(tiles, closed=False)
+    sim, frames = TrackSim(track), TrackFrames(track)
+    gen = torch.Generator().manual_seed(3)
+    n = 50_000
+    local = torch.rand(n, 4, generator=gen, dtype=torch.float64)
+    turn = tiles[0] == "L"
+    # anywhere in tile 0's box (behind its exit edge), even off the track: the band must hold whatever crosses
+    local[:, 0] = local[:, 0] * (2.0 if turn else 1.0)
+    local[:, 1] = local[:, 1] * (2.0 if turn else 1.0) - 0.5
+    local[:, 2] = torch.randint(-18, 18, (n,), generator=gen).double() * math.radians(10)
+    local[:, 3] = torch.randint(0, 5, (n,), generator=gen).double() * 0.1
+    tile = torch.zeros(n, dtype=torch.long)
+    state = frames.to_world(local, tile)
+    out = sim.step(state, tile, torch.randint(0, 9, (n,), generator=gen))
+    entered = out.advanced
+    assert int(entered.sum()) > 300
+    grid = library.sets["L" if tiles[1] != "S" else "S"].grid
+    entry = frames.to_local(out.state[entered], out.tile[entered])
+    _, key = snap(entry, grid)
+    _, band = entry_band(grid)
+    assert bool(torch.isin(key, band).all())
+
+
+def test_dp_with_stored_tables_equals_dp_simulating_and_simulates_nothing(tmp_path):
+    library = _library()
+    track = make_track("SLSSRSSLLS")
+    plain = AbstractDP(samples_per_cell=2)
+    expected = plain.learn(track, library).completion
+    assert plain.stats["simulated"] > 0
+    settings = plain.model_settings
+    model, info = obtain_model(tmp_path, library, settings, track_contexts(track.tiles))
+    assert info["built"] == track_contexts(track.tiles) == ["SS", "SL", "SR", "SF", "LS", "LL"] and info["loaded"] == []
+    stored = AbstractDP(samples_per_cell=2)
+    assert torch.equal(stored.learn(track, library, model=model).completion, expected)
+    assert stored.stats["simulated"] == 0
+    # loaded from disk: the same tables, the same completion values, and the build cost still reported
+    again, info2 = obtain_model(tmp_path, library, settings, track_contexts(track.tiles))
+    assert info2["loaded"] == info["built"] and info2["built"] == [] and info2["cpu_s"] == pytest.approx(info["cpu_s"])
+    assert torch.equal(AbstractDP(samples_per_cell=2).learn(track, library, model=again).completion, expected)
+
+
+def test_a_model_of_other_settings_is_refused_by_the_learner_and_on_disk(tmp_path):
+    library = _library()
+    settings = ModelSettings(stuck_slack=10)
+    model, _ = obtain_model(tmp_path, library, settings, ["SS"])
+    with pytest.raises(OptionModelError, match="stuck_slack=5"):
+        AbstractDP(stuck_slack=5).learn(make_track("SS"), library, model=model)
+    path = tmp_path / "SS.safetensors"
+    with pytest.raises(OptionModelError, match="settings"):
+        ContextModel.load(path, "SS", library, "whatever", dataclasses.replace(settings, stuck_slack=5))
+    with pytest.raises(OptionModelError, match="option library it was built from"):
+        ContextModel.load(path, "SS", library, "another-library", settings)
+    before = path.read_bytes()
+    path.write_bytes(before[: len(before) // 2])
+    with pytest.raises(OptionModelError, match="truncated or corrupted"):
+        obtain_model(tmp_path, library, settings, ["SS"])
+    assert path.stat().st_size == len(before) // 2  # refused, never overwritten
+
+
+def test_a_relearned_library_gets_its_own_model_directory(tmp_path):
+    library = _library()
+    other = dataclasses.replace(library, stats={**library.stats, "cpu_s": library.stats.get("cpu_s", 0.0) + 1.0})
+    settings = ModelSettings()
+    lib_path = tmp_path / "options-3x1x1-abc.safetensors"
+    assert model_dir(lib_path, library, settings) != model_dir(lib_path, other, settings)
+    assert model_dir(lib_path, library, settings) != model_dir(lib_path, library, ModelSettings(stuck_slack=5))
+    assert model_dir(lib_path, library, settings).parent == tmp_path
+
+
+def test_unknown_context_is_refused():
+    with pytest.raises(OptionModelError, match="'SX'"):
+        ContextModel("SX", _library(), ModelSettings())
