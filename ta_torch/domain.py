@@ -175,8 +175,19 @@ class OptionDomain:
         corners = _terminal_corners(self.grid.locate(out.state), terminal, self.n_nodes)
         return Transition(out.state, tile, terminal, corners, out.crashed)
 
-    def sample(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` states uniform over the live cells' positions and lattice headings and speeds."""
+    @property
+    def n_tiles(self) -> int:
+        """One tile: the option frame (a curriculum over tiles has nothing to order here)."""
+        return 1
+
+    def tile_sizes(self) -> torch.Tensor:
+        """``(1,)`` float: the relative size of the one tile (see ``TrackDomain.tile_sizes``)."""
+        return torch.ones(1, dtype=torch.float64)
+
+    def sample(self, n: int, generator: torch.Generator,
+               tile: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` states uniform over the live cells' positions and lattice headings and speeds (``tile``, if
+        given, can only be tile 0)."""
         return _sample_near_nodes(self.grid, self.grid.node_coords()[self.live], n, generator), torch.zeros(
             n, dtype=torch.long)
 
@@ -210,6 +221,7 @@ class TrackDomain:
         self._live = {t: live_nodes(self.grids[t], t) for t in (False, True)}
         self._coords = {t: self.grids[t].node_coords() for t in (False, True)}
         self.table = track.tile_table()
+        self._is_turn = torch.tensor([t != "S" for t in track.tiles])
 
     def blocks(self) -> list[Block]:
         """One block per tile, last tile first: a car only ever moves into the next tile."""
@@ -237,12 +249,30 @@ class TrackDomain:
         corners = _terminal_corners(self.locate(out.state, safe_tile), terminal, self.n_nodes)
         return Transition(out.state, out.tile, terminal, corners, out.crashed)
 
-    def sample(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` states uniform over tiles, then over each tile's live cells, headings and speeds."""
-        tile = torch.randint(0, self.track.n_tiles, (n,), generator=generator)
+    @property
+    def n_tiles(self) -> int:
+        return self.track.n_tiles
+
+    def tile_sizes(self) -> torch.Tensor:
+        """``(K,)`` float: each tile's live node count relative to a straight's (a turn is about 2.5 times as
+        large): learners that spend a budget per tile scale it by this."""
+        straight = len(self._live[False])
+        return torch.tensor([len(self._live[t != "S"]) / straight for t in self.track.tiles], dtype=torch.float64)
+
+    def start(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` copies of the SPEC start state (tile 0, local (0.05, 0), heading along the track, at rest)."""
+        state = torch.tensor([self.track.start_state()], dtype=torch.float64).repeat(n, 1)
+        return state, torch.zeros(n, dtype=torch.long)
+
+    def sample(self, n: int, generator: torch.Generator,
+               tile: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``n`` states uniform over tiles (or in the given tiles ``(n,)``), then over each tile's live cells,
+        headings and speeds."""
+        if tile is None:
+            tile = torch.randint(0, self.track.n_tiles, (n,), generator=generator)
         local = torch.empty(n, 4, dtype=torch.float64)
         for turn in (False, True):  # two tile shapes: a loop over types, not cars
-            mask = torch.tensor([self.track.tiles[k] != "S" for k in range(self.track.n_tiles)])[tile] == turn
+            mask = self._is_turn[tile] == turn
             m = int(mask.sum())
             if m:
                 local[mask] = _sample_near_nodes(self.grids[turn], self._coords[turn][self._live[turn]], m, generator)

@@ -203,3 +203,24 @@ def spread_(
         contrib = w[None] * delta[:, :, None].to(table.dtype)  # (B, N, C)
         table.view(b, -1).index_add_(1, col.reshape(-1), contrib.reshape(b, -1))
     return table
+
+
+def entry_sums(entry: torch.Tensor, weight: torch.Tensor, values: torch.Tensor
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Reduce weighted contributions to the distinct entries they touch (for explicit, stable reductions of
+    simultaneous updates instead of ``spread_``'s plain sum).
+
+    Args:
+        entry: ``(K,)`` long flat entry of each contribution (e.g. ``node * n_actions + action``).
+        weight: ``(K,)`` non-negative weights.
+        values: ``(..., K)`` the contributions' values.
+    Returns:
+        ``(unique, total, sums)``: the distinct entries ``(U,)`` with a positive total weight, their total weight
+        ``sum_i w_i`` ``(U,)`` and weighted sums ``sum_i w_i v_i`` ``(..., U)``.
+    """
+    unique, inverse = torch.unique(entry, return_inverse=True)
+    total = torch.zeros(len(unique), dtype=weight.dtype).index_add_(0, inverse, weight)
+    sums = torch.zeros(*values.shape[:-1], len(unique), dtype=values.dtype)
+    sums.index_add_(values.dim() - 1, inverse, values * weight.to(values.dtype))
+    hit = total > 0
+    return unique[hit], total[hit], sums[..., hit]

@@ -102,6 +102,7 @@ def _learner_parts(learner, n_goals: int, table_nodes: int, block_nodes: int, tr
     n_cars = getattr(learner, "n_cars", None)
     if n_cars is not None:
         parts.append(Part(f"{n_cars} cars", cars_bytes(n_cars, n_goals), "fewer cars (low_level.n_cars)"))
+        parts.append(Part("updated-entry mask", table_nodes * N_ACTIONS, GRID_FIX))  # one bool per (node, action)
         if true_values:
             parts.append(Part("true-value Q-grid", n_goals * table_nodes * N_ACTIONS * FLOAT, GRID_FIX))
     chunk = getattr(learner, "chunk_nodes", None)

@@ -184,3 +184,20 @@ def test_single_node_dimension_is_constant():
     table = torch.arange(4, dtype=DTYPE).reshape(1, 4)
     coords = torch.tensor([[5.0, 0.25], [-3.0, 2.0]], dtype=DTYPE)
     torch.testing.assert_close(interpolate(table, grid.locate(coords)), torch.tensor([[0.5, 3.0]], dtype=DTYPE))
+
+
+def test_entry_sums_reduce_repeated_entries_like_a_loop():
+    from ta_torch.grid import entry_sums
+
+    gen = torch.Generator().manual_seed(4)
+    entry = torch.randint(0, 12, (300,), generator=gen)
+    weight = torch.rand(300, generator=gen)
+    weight[entry == 5] = 0.0  # an entry touched with no weight is not returned
+    values = torch.randn(2, 3, 300, generator=gen)
+    unique, total, sums = entry_sums(entry, weight, values)
+    assert 5 not in unique.tolist()
+    for j, e in enumerate(unique.tolist()):
+        mine = entry == e
+        assert torch.allclose(total[j], weight[mine].sum())
+        assert torch.allclose(sums[..., j], (values[..., mine] * weight[mine]).sum(-1), atol=1e-5)
+    assert len(unique) == len({e for e, w in zip(entry.tolist(), weight.tolist()) if w > 0})

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from reference_sim import replay_trajectory
 
@@ -79,3 +80,49 @@ def test_qlearning_is_deterministic_given_its_seed():
     a = QLearning(n_cars=256, n_steps=50, seed=3).learn(domain, true_values=True)
     b = QLearning(n_cars=256, n_steps=50, seed=3).learn(domain, true_values=True)
     assert torch.equal(a.q, b.q) and torch.equal(a.v_true, b.v_true)
+
+
+class _Crowded(TrackDomain):
+    """Every car (re)starts at the start state: thousands of simultaneous TD errors on the same entries."""
+
+    def sample(self, n, generator, tile=None):
+        return self.start(n)
+
+
+def test_qlearning_crowded_updates_stay_bounded_and_learn():
+    # a plain sum of 1024 cars' TD errors per entry (index_add_) overshoots by ~1024x and diverges to NaN
+    track = make_track("SS")
+    domain = _Crowded(track, COARSE)
+    result = QLearning(n_cars=1024, n_steps=150, steps_per_tile=0, alpha=1.0, epsilon_start=0.3, seed=2).learn(domain)
+    assert bool(torch.isfinite(result.q).all())
+    assert float(result.q.min()) >= 0.0 and float(result.q.max()) <= DEFAULT_CAP
+    lap = drive(track, FlatController(domain, result.q), "flat", 200)
+    assert lap.finished and lap.steps <= 12  # 2 m from standstill: 7 steps at best
+    assert replay_trajectory(lap.to_json()) is None
+    # the value at the start promises about what the lap takes (not a blown-up or collapsed estimate)
+    start, tile = domain.start(1)
+    value = float(interpolate(result.q, domain.locate(start, tile), tile).amin())
+    assert abs(value - lap.steps) <= 2.0
+
+
+def test_qlearning_curriculum_learns_a_longer_track_that_replays():
+    # the backward curriculum over tiles (the finish first) with the default reduction, on a track with turns
+    track = make_track("SSLSRS")
+    domain = TrackDomain(track, COARSE)
+    result = QLearning(n_cars=1024, steps_per_tile=60, n_steps=60, seed=0).learn(domain)
+    lap = drive(track, FlatController(domain, result.q), "flat", 300)
+    assert lap.finished
+    assert replay_trajectory(lap.to_json()) is None
+    vi = drive(track, FlatController(domain, ValueIteration().learn(domain).q), "flat", 300)
+    assert lap.steps <= 1.3 * vi.steps
+
+
+@pytest.mark.parametrize(("key", "value", "message"), [
+    ("steps_per_tile", -1, r"low_level\.steps_per_tile must be >= 0; got -1"),
+    ("window", 0, r"low_level\.window must be >= 1; got 0"),
+    ("refresh", 1.5, r"low_level\.refresh must be in \[0, 1\]; got 1.5"),
+    ("start_share", -0.1, r"low_level\.start_share must be in \[0, 1\]; got -0.1"),
+])
+def test_qlearning_curriculum_keys_are_validated(key, value, message):
+    with pytest.raises(ValueError, match=message):
+        QLearning(**{key: value})

@@ -46,17 +46,26 @@ class QLearning:
     """Epsilon-greedy batched Q-learning on interpolated Q-grids (see ``q_learning``)."""
 
     n_cars: int = 4096
-    n_steps: int = 2000
+    n_steps: int = 300
     alpha: float = 0.3
     epsilon_start: float = 0.5
     epsilon_end: float = 0.05
-    rollout_len: int = 60
+    rollout_len: int = 15
+    steps_per_tile: int = 150
+    window: int = 2
+    refresh: float = 0.1
+    start_share: float = 0.0
     seed: int = 0
 
     def __post_init__(self):
-        for key in ("n_cars", "n_steps", "rollout_len"):
+        for key in ("n_cars", "n_steps", "rollout_len", "window"):
             if getattr(self, key) < 1:
                 raise LearnerError(f"low_level.{key} must be >= 1; got {getattr(self, key)}")
+        if self.steps_per_tile < 0:
+            raise LearnerError(f"low_level.steps_per_tile must be >= 0; got {self.steps_per_tile}")
+        for key in ("refresh", "start_share"):
+            if not 0 <= getattr(self, key) <= 1:
+                raise LearnerError(f"low_level.{key} must be in [0, 1]; got {getattr(self, key)}")
         check_rates("low_level", self, LearnerError)
 
     def describe(self) -> dict:
@@ -64,7 +73,8 @@ class QLearning:
 
     def learn(self, domain, true_values: bool = False, log=no_log, checkpoint=None) -> LowLevelResult:
         return q_learning(domain, self.n_cars, self.n_steps, self.alpha, self.epsilon_start, self.epsilon_end,
-                          self.rollout_len, true_values=true_values, seed=self.seed, log=log, checkpoint=checkpoint)
+                          self.rollout_len, self.steps_per_tile, self.window, self.refresh, self.start_share,
+                          true_values=true_values, seed=self.seed, log=log, checkpoint=checkpoint)
 
 
 __all__ = ["LearnerError", "LowLevelResult", "QLearning", "ValueIteration"]
