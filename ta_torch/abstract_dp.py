@@ -111,7 +111,7 @@ class AbstractDP:
             out = ctx.lookup(local, key)
             simulated += ctx.online - online
             read.setdefault(name, []).append(key)
-            model.append((cell, out))
+            model.append((cell, out, ctx))
             going = (~out["finished"] & ~out["failed"]).reshape(-1)
             if k + 1 == n_tiles or not bool(going.any()):
                 break
@@ -122,11 +122,11 @@ class AbstractDP:
             local, cell = nxt[keep], ncell[keep]
             log("model_samples", len(keep), k)
         for k in reversed(range(len(model))):  # backward: exact on the sampled model
-            cell_k, out = model[k]
+            cell_k, out, ctx = model[k]
             n = len(cell_k)
             if k + 1 < n_tiles:
                 rows = completion[k + 1].index_select(0, out["cell"].reshape(-1)).view(n, n_goals, n_goals)
-                target = (out["onward"] + rows).amin(-1)
+                target = (ctx.onward(out["pos"]) + rows).amin(-1)  # (n, G, G) for this tile only
             else:
                 target = torch.zeros(n, n_goals)
             target = torch.where(out["finished"], 0.0, target)

@@ -206,8 +206,8 @@ class ContextModel:
 
     def lookup(self, local: torch.Tensor, key: torch.Tensor) -> dict[str, torch.Tensor]:
         """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed, cell
-        (n, G)``, ``next (n, G, 4)`` (the next tile's option frame) and ``onward (n, G, G)``: every option's true
-        cost from each outcome (``inf`` where the option does not go on into the next tile)."""
+        (n, G)``, ``next (n, G, 4)`` (the next tile's option frame) and ``pos (n,)``, the rows to pass to
+        ``onward``."""
         pos, found = self.outcomes.find(key)
         if not bool(found.all()):
             new = (~found).nonzero().flatten()
@@ -220,10 +220,12 @@ class ContextModel:
         end = out.pop("end").reshape(n * g, 4)
         nxt_tile = torch.full((n * g,), min(1, self.track.n_tiles - 1), dtype=torch.long)
         out["next"] = self.frames.to_local(end, nxt_tile).view(n, g, 4)
-        out["onward"] = self._onward_rows(pos)
+        out["pos"] = pos
         return out
 
-    def _onward_rows(self, pos: torch.Tensor) -> torch.Tensor:
+    def onward(self, pos: torch.Tensor) -> torch.Tensor:
+        """``(n, G, G)``: every option's true cost from each outcome of rows ``pos`` (``inf`` where the option
+        does not go on into the next tile). Computed once per row and kept for the rest of the run."""
         rows, found = self._onward.find(pos)
         if not bool(found.all()):
             new = torch.unique(pos[~found])
