@@ -58,6 +58,9 @@ class AbstractDP:
 
     def __post_init__(self):
         _check_settings(self, ("samples_per_cell", "option_step_limit", "stuck_slack", "snap_cells"))
+        margin = self.prune_margin
+        if margin is not None and not (isinstance(margin, (int, float)) and 0 <= margin < float("inf")):
+            raise AbstractError(f"abstract.prune_margin must be null or a finite number of steps >= 0; got {margin!r}")
         if not isinstance(self.precompute, bool):
             raise AbstractError(f"abstract.precompute must be true or false; got {self.precompute!r}")
 

@@ -43,7 +43,7 @@ from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
 from ta_torch.track import START_X, make_track
 
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"  # 2: options not run (hopeless, pruned) are stored as failed; float64 snapping
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
@@ -94,8 +94,8 @@ def snap(local: torch.Tensor, grid: UniformGrid, cells: int = 1) -> tuple[torch.
     idx[2] = torch.remainder(idx[2], grid.size[2])
     key = ((idx[0] * grid.size[1] + idx[1]) * grid.size[2] + idx[2]) * grid.size[3] + idx[3]
     snapped = local.clone()
-    snapped[:, 0] = grid.low[0] + idx[0] * grid.spacing[0]
-    snapped[:, 1] = grid.low[1] + idx[1] * grid.spacing[1]
+    snapped[:, 0] = grid.low[0] + idx[0].to(local.dtype) * grid.spacing[0]  # float64 like the states, not
+    snapped[:, 1] = grid.low[1] + idx[1].to(local.dtype) * grid.spacing[1]  # torch's float32 default
     return snapped, key
 
 
@@ -108,7 +108,7 @@ def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.T
     nodes = grid.node_coords()
     x, y, h, v = nodes.unbind(1)
     reach = v * torch.cos(h) + cells * grid.spacing[0] / 2 + 1e-9
-    band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() < math.pi / 2 - 1e-9) & (v > grid.spacing[3] / 2)
+    band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() <= math.pi / 2 + 1e-9) & (v > grid.spacing[3] / 2)
     start = torch.tensor([[START_X, 0.0, 0.0, 0.0]], dtype=nodes.dtype)
     local, key = snap(torch.cat([nodes[band], start]), grid, cells)
     key, first = first_of_each(key)
@@ -195,6 +195,7 @@ class ContextModel:
         end, _, finished, failed, _ = run_options(self.sim, self.executor, start.repeat_interleave(g, 0),
                                                   tile, goal, limit)
         cell = self.executor.exit_cell(end, tile)
+        failed = failed | hopeless  # an option not run from here counts as failed from here
         return {"finished": finished.view(n, g), "failed": failed.view(n, g), "cell": cell.view(n, g),
                 "end": end.view(n, g, 4)}
 
@@ -299,9 +300,11 @@ def library_fingerprint(library: OptionLibrary) -> str:
 
 def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSettings) -> Path:
     """Where a library's option model lives: beside the library file, named by the library's fingerprint and the
-    settings (a re-learned library or other settings get a directory of their own)."""
+    settings and the table format (a re-learned library, other settings or a new format get a directory of
+    their own)."""
     library_path = Path(library_path)
-    digest = hashlib.sha256(f"{library_fingerprint(library)}:{settings.digest()}".encode()).hexdigest()[:12]
+    key = f"{FORMAT_VERSION}:{library_fingerprint(library)}:{settings.digest()}"
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return library_path.parent / f"{library_path.stem}.model-{digest}"
 
 

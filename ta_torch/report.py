@@ -414,6 +414,9 @@ class LibraryWarmup(Callback):
         with Board(None, heartbeat=True) as board:
             library, loaded = obtain_library(p, board, reuse=True)
         log.info("library warm-up: %s %s; every job loads it", "loaded" if loaded else "learned", p.library_path)
+        if any(k.split(".")[0] == "abstract" for k in swept_keys(config)):
+            log.info("option model warm-up skipped: the sweep varies the abstract learner; each job builds its own")
+            return
         _, model = obtain_option_model(p, library, CONTEXTS)  # every context: the jobs' tracks may use any
         if model is not None:
             log.info("option model warm-up: built %s, loaded %s (%s)", model["built"], model["loaded"], model["dir"])

@@ -101,3 +101,30 @@ def test_a_relearned_library_gets_its_own_model_directory(tmp_path):
 def test_unknown_context_is_refused():
     with pytest.raises(OptionModelError, match="'SX'"):
         ContextModel("SX", _library(), ModelSettings())
+
+
+def test_options_not_run_from_an_entry_are_stored_as_failed():
+    """Pruned options (and hopeless ones, expected to take longer than the step limit) are never run: they must
+    count as failed, not as options that go on from where they started."""
+    library = _library()
+    model = ContextModel("SS", library, ModelSettings(prune_margin=0.0))
+    local, _ = entry_band(model.grid)
+    out = model.simulate(local[:200])
+    costs = model.executor.true_costs(model.frames.to_world(local[:200], torch.zeros(200, dtype=torch.long)),
+                                      torch.zeros(200, dtype=torch.long))
+    pruned = costs > costs.amin(1, keepdim=True)
+    assert bool(pruned.any())
+    assert bool(out["failed"][pruned].all()) and not bool(out["finished"][pruned].any())
+
+
+def test_snapped_states_lie_exactly_on_float64_nodes():
+    grid = _library().sets["S"].grid
+    local, _ = entry_band(grid)
+    nodes = grid.node_coords()
+    on_node = torch.isin(local[:, 0], nodes[:, 0]) & torch.isin(local[:, 1], nodes[:, 1])
+    assert local.dtype == torch.float64 and bool(on_node.all())
+
+
+def test_prune_margin_is_validated():
+    with pytest.raises(ValueError, match=r"abstract\.prune_margin must be null or a finite number"):
+        AbstractDP(prune_margin=-1.0)

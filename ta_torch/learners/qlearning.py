@@ -211,6 +211,9 @@ def q_learning(
                                       "wall_s": time.perf_counter() - t0})
 
 
+KNOWN_WEIGHT = 1e-6  # a point is known when its known corners carry more than this share of its weight
+
+
 def _read(table: torch.Tensor, seen: torch.Tensor, corners: Corners, cap: float) -> torch.Tensor:
     """Interpolated action costs ``(G, N, A)`` over the corners whose (node, action) entry has been updated,
     their weights renormalised; ``cap`` where no corner has been."""
@@ -220,8 +223,11 @@ def _read(table: torch.Tensor, seen: torch.Tensor, corners: Corners, cap: float)
     known = seen.view(m, a).index_select(0, corners.index.reshape(-1)).view(n, c, a)
     w = corners.weight.to(table.dtype)[:, :, None] * known  # (N, C, A)
     total = w.sum(1)  # (N, A)
-    out = (values * w[None]).sum(2) / total.clamp(min=1e-12)[None]
-    return torch.where(total[None] > 0, out, torch.full_like(out, cap))
+    # known corners that carry (almost) no weight do not make a point known: renormalising them would read the
+    # value of a far corner (and a floor on the divisor would read a scaled-down one, near zero)
+    known_point = total > KNOWN_WEIGHT
+    out = (values * w[None]).sum(2) / torch.where(known_point, total, 1.0)[None]
+    return torch.where(known_point[None], out, torch.full_like(out, cap))
 
 
 def _node_stall(domain, m: int) -> torch.Tensor:
