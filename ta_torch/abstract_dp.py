@@ -22,7 +22,15 @@ import torch
 
 from ta_torch.abstract import AbstractError, AbstractPolicy, _check_settings
 from ta_torch.frames import TrackFrames
-from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, first_of_each, snap, tile_context
+from ta_torch.option_model import (
+    ContextModel,
+    ModelSettings,
+    OptionModelError,
+    first_of_each,
+    going_on,
+    snap,
+    tile_context,
+)
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
 from ta_torch.track import Track
@@ -46,7 +54,7 @@ class AbstractDP:
             library (``option_model``); false: options are simulated from the states reached, in every run.
     """
 
-    samples_per_cell: int = 1
+    samples_per_cell: int = 3
     option_step_limit: int = 100
     stuck_slack: int = 10
     prune_margin: float | None = None
@@ -115,7 +123,7 @@ class AbstractDP:
             simulated += ctx.online - online
             read.setdefault(name, []).append(key)
             model.append((cell, out, ctx))
-            going = (~out["finished"] & ~out["failed"]).reshape(-1)
+            going = going_on(out).reshape(-1)
             if k + 1 == n_tiles or not bool(going.any()):
                 break
             nxt_grid = library.sets["S" if track.tiles[k + 1] == "S" else "L"].grid
@@ -134,12 +142,18 @@ class AbstractDP:
                 target = torch.zeros(n, n_goals)
             target = torch.where(out["finished"], 0.0, target)
             target = torch.where(out["failed"], self.failure_cost, target)
-            sums = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, target)
-            counts = torch.zeros(n_cells).index_add_(0, cell_k, torch.ones(n))
+            # A skipped option (not run from a sample: its true cost there is at least the step limit) says
+            # nothing about what follows it from the cell's other states: it is left out of the cell's mean.
+            ran = (~out["skipped"]).float()
+            sums = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, torch.where(ran > 0, target, 0.0))
+            counts = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, ran)
             seen = counts > 0
-            completion[k, seen] = sums[seen] / counts[seen, None]
-            # a cell no sample reached: the worst of its tile's sampled cells (never optimistic)
-            completion[k, ~seen] = completion[k, seen].amax(0)
+            mean = sums / counts.clamp(min=1.0)
+            # an option no sample of a cell ran: its worst value over the tile's other cells, and the failure
+            # cost where no sample ran it at all (never optimistic)
+            worst = torch.where(seen, mean, -float("inf")).amax(0)
+            worst = torch.where(seen.any(0), worst, self.failure_cost)
+            completion[k] = torch.where(seen, mean, worst[None])
         self.stats = {"model_tiles": len(model), "model_samples": sum(len(m[0]) for m in model),
                       "distinct_entries": sum(len(torch.unique(torch.cat(keys))) for keys in read.values()),
                       "simulated": simulated, "contexts": sorted(read)}

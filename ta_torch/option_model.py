@@ -10,7 +10,8 @@ A context's table runs all G options from each node of its **entry band** (see `
 start node. The entry band holds the grid nodes a car can snap to one step past the previous tile's exit
 edge: ``0 <= x <= v cos h``, ``|y| <= 0.5``, ``|h| < 90 deg`` and ``v > 0``, in the entry frame. For each
 (entry node, option) the table keeps:
-- whether the option finished the track or failed (was cut off);
+- whether the option finished the track, failed (was cut off), or was skipped: not run at all, because
+  its true cost from there is at least the step limit or ``prune_margin`` prunes it;
 - the goal cell it ended in;
 - its end state.
 A state outside the band is simulated when first met and added to the table in memory. That happens, for
@@ -43,7 +44,7 @@ from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
 from ta_torch.track import START_X, make_track
 
-FORMAT_VERSION = "2"  # 2: options not run (hopeless, pruned) are stored as failed; float64 snapping
+FORMAT_VERSION = "3"  # 3: options not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
@@ -157,7 +158,7 @@ class ContextModel:
     """The outcome table of one context: a two-tile track (one tile before the finish) standing in for every tile
     of that context, and every option's outcome from each entry state seen so far."""
 
-    COLUMNS = ("finished", "failed", "cell", "end")
+    COLUMNS = ("finished", "failed", "skipped", "cell", "end")
 
     def __init__(self, context: str, library: OptionLibrary, settings: ModelSettings):
         if context not in CONTEXTS:
@@ -170,12 +171,13 @@ class ContextModel:
         self.frames = TrackFrames(self.track)
         self.executor = OptionExecutor(library, self.frames)
         self.grid = library.sets[context[0]].grid
+        self.next_set = library.sets["S" if context[1] == "S" else "L"]  # the next tile's options (unused for "F")
         self.outcomes = _Rows()
         self._onward = _Rows()  # (G, G) true costs of every option from each outcome, filled on demand
         self.online = 0  # entry states simulated on demand (not in the stored table)
 
     def simulate(self, local: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Run every option from option-frame states ``(n, 4)`` in tile 0: ``finished, failed (n, G)``,
+        """Run every option from option-frame states ``(n, 4)`` in tile 0: ``finished, failed, skipped (n, G)``,
         ``cell (n, G)`` and ``end (n, G, 4)`` (world states of the context's track)."""
         n, g, cfg = local.shape[0], self.n_goals, self.settings
         start = self.frames.to_world(local, torch.zeros(n, dtype=torch.long))
@@ -195,8 +197,8 @@ class ContextModel:
         end, _, finished, failed, _ = run_options(self.sim, self.executor, start.repeat_interleave(g, 0),
                                                   tile, goal, limit)
         cell = self.executor.exit_cell(end, tile)
-        failed = failed | hopeless  # an option not run from here counts as failed from here
-        return {"finished": finished.view(n, g), "failed": failed.view(n, g), "cell": cell.view(n, g),
+        return {"finished": finished.view(n, g), "failed": failed.view(n, g), "skipped": hopeless.view(n, g),
+                "cell": cell.view(n, g),
                 "end": end.view(n, g, 4)}
 
     def add(self, local: torch.Tensor, key: torch.Tensor, batch: int = _CARS_PER_BATCH) -> None:
@@ -206,8 +208,8 @@ class ContextModel:
             self.outcomes.append(key[i:i + step], self.simulate(local[i:i + step]))
 
     def lookup(self, local: torch.Tensor, key: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed, cell
-        (n, G)``, ``next (n, G, 4)`` (the next tile's option frame) and ``pos (n,)``, the rows to pass to
+        """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed,
+        skipped, cell (n, G)``, ``next (n, G, 4)`` (the next tile's option frame) and ``pos (n,)``, the rows to pass to
         ``onward``."""
         pos, found = self.outcomes.find(key)
         if not bool(found.all()):
@@ -230,12 +232,12 @@ class ContextModel:
         rows, found = self._onward.find(pos)
         if not bool(found.all()):
             new = torch.unique(pos[~found])
-            finished, failed = self.outcomes.get("finished", new), self.outcomes.get("failed", new)
-            going = (~finished & ~failed).reshape(-1)
+            going = going_on({c: self.outcomes.get(c, new) for c in ("finished", "failed", "skipped")}).reshape(-1)
             onward = torch.full((len(new) * self.n_goals, self.n_goals), float("inf"))
             if self.track.n_tiles > 1 and bool(going.any()):
                 end = self.outcomes.get("end", new).reshape(-1, 4)[going]
-                onward[going] = self.executor.true_costs(end, torch.ones(len(end), dtype=torch.long))
+                local = self.frames.to_local(end, torch.ones(len(end), dtype=torch.long))
+                onward[going] = self.next_set.true_costs_all_goals(local)
             self._onward.append(new, {"onward": onward.view(len(new), self.n_goals, self.n_goals)})
             rows, found = self._onward.find(pos)
         return self._onward.get("onward", rows)
@@ -273,6 +275,7 @@ class ContextModel:
         keys = tensors.get("keys")
         n, g = (len(keys) if keys is not None else 0), library.n_goals
         shapes = {"keys": ((n,), torch.long), "finished": ((n, g), torch.bool), "failed": ((n, g), torch.bool),
+                  "skipped": ((n, g), torch.bool),
                   "cell": ((n, g), torch.long), "end": ((n, g, 4), torch.float64)}
         for name, (shape, dtype) in shapes.items():
             t = tensors.get(name)
@@ -288,6 +291,11 @@ class ContextModel:
         except json.JSONDecodeError:
             stats = {}
         return model, stats if isinstance(stats, dict) else {}
+
+
+def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Options that went on into the next tile: neither finished, failed nor skipped."""
+    return ~out["finished"] & ~out["failed"] & ~out["skipped"]
 
 
 def library_fingerprint(library: OptionLibrary) -> str:
@@ -356,6 +364,7 @@ __all__ = [
     "OptionModelError",
     "entry_band",
     "first_of_each",
+    "going_on",
     "library_fingerprint",
     "model_dir",
     "obtain_model",

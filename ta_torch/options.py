@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import torch
 
@@ -37,6 +38,19 @@ class OptionSet:
     q: torch.Tensor
     v_true: torch.Tensor
     grid: UniformGrid
+
+    @cached_property
+    def v_true_by_node(self) -> torch.Tensor:
+        """``(M, G)``: ``v_true`` with each node's G values contiguous, for gathering every goal at few states."""
+        return self.v_true.t().contiguous()
+
+    def true_costs_all_goals(self, local: torch.Tensor) -> torch.Tensor:
+        """``(N, G)`` every option's true cost at option-frame states ``(N, 4)``: one ``(C, G)`` gather and a
+        batched ``(1, C) @ (C, G)`` product per state (the same values as ``interpolate`` on ``v_true``)."""
+        corners = self.grid.locate(local)
+        n, c = corners.index.shape
+        rows = self.v_true_by_node.index_select(0, corners.index.reshape(-1)).view(n, c, -1)
+        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, -1)
 
 
 @dataclass

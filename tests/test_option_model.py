@@ -16,11 +16,13 @@ from ta_torch.option_model import (
     ModelSettings,
     OptionModelError,
     entry_band,
+    going_on,
     model_dir,
     obtain_model,
     snap,
     track_contexts,
 )
+from ta_torch.options import OptionExecutor
 from ta_torch.sim import TrackSim
 from ta_torch.track import make_track
 
@@ -103,9 +105,9 @@ def test_unknown_context_is_refused():
         ContextModel("SX", _library(), ModelSettings())
 
 
-def test_options_not_run_from_an_entry_are_stored_as_failed():
+def test_options_not_run_from_an_entry_are_stored_as_skipped():
     """Pruned options (and hopeless ones, expected to take longer than the step limit) are never run: they must
-    count as failed, not as options that go on from where they started."""
+    be marked skipped, never taken for options that go on from where they started."""
     library = _library()
     model = ContextModel("SS", library, ModelSettings(prune_margin=0.0))
     local, _ = entry_band(model.grid)
@@ -114,7 +116,9 @@ def test_options_not_run_from_an_entry_are_stored_as_failed():
                                       torch.zeros(200, dtype=torch.long))
     pruned = costs > costs.amin(1, keepdim=True)
     assert bool(pruned.any())
-    assert bool(out["failed"][pruned].all()) and not bool(out["finished"][pruned].any())
+    assert bool(out["skipped"][pruned].all()) and not bool(out["skipped"][~pruned].any())
+    assert not bool(out["finished"][pruned].any() or out["failed"][pruned].any())
+    assert not bool(going_on(out)[pruned].any())
 
 
 def test_snapped_states_lie_exactly_on_float64_nodes():
@@ -128,3 +132,17 @@ def test_snapped_states_lie_exactly_on_float64_nodes():
 def test_prune_margin_is_validated():
     with pytest.raises(ValueError, match=r"abstract\.prune_margin must be null or a finite number"):
         AbstractDP(prune_margin=-1.0)
+
+
+def test_all_goal_true_costs_equal_the_executors():
+    library = _library()
+    track = make_track("SL", closed=False)
+    frames = TrackFrames(track)
+    gen = torch.Generator().manual_seed(1)
+    for k, kind in ((0, "S"), (1, "L")):
+        local = torch.rand(500, 4, generator=gen, dtype=torch.float64)
+        local[:, 2] = torch.randint(-18, 18, (500,), generator=gen).double() * math.radians(10)
+        local[:, 3] = torch.randint(0, 5, (500,), generator=gen).double() * 0.1
+        tile = torch.full((500,), k, dtype=torch.long)
+        expected = OptionExecutor(library, frames).true_costs(frames.to_world(local, tile), tile)
+        assert torch.allclose(library.sets[kind].true_costs_all_goals(local), expected, atol=1e-4)
