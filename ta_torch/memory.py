@@ -142,7 +142,7 @@ def abstract_parts(spacing: GridSpacing, partition: Partition, abstract) -> list
         if not getattr(abstract, "precompute", False):
             return []
         # 8 context tables of (entry, option) outcomes (two flags, a cell, a float64 end state), bounded by the
-        # straight grid's nodes with |h| < 90 deg and v > 0; and one build batch of option runs
+        # straight grid's nodes over all headings (a generous bound of the entry band); and one build batch
         g = partition.n_cells
         grid = spacing.tile_grid(False)
         band = grid.size[1] * grid.size[2] * grid.size[3] * round(0.4 / spacing.dx + 1) // 2

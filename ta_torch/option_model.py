@@ -32,7 +32,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 from ta_torch.abstract import run_options
@@ -259,8 +259,6 @@ class ContextModel:
                     "settings": json.dumps(asdict(settings), sort_keys=True)}
         hint = f"delete {path.parent} to rebuild the option model"
         try:
-            from safetensors import safe_open
-
             with safe_open(str(path), "pt") as f:
                 meta = f.metadata() or {}
             tensors = load_file(str(path))

@@ -391,8 +391,9 @@ class SweepReport(Callback):
 
 class LibraryWarmup(Callback):
     """Before the jobs start, learn (or load) the option library they will all share, and the DP learner's option
-    model of every tile context, so that parallel jobs load them instead of each building them. Skipped when the sweep varies a key that defines the library (then each job
-    needs its own), when the HRL stage is off, or when ``library.reuse`` is false."""
+    model of every tile context, so that parallel jobs load them instead of each building them. Skipped when the
+    sweep varies a key that defines the library (then each job needs its own), when the HRL stage is off, or when
+    ``library.reuse`` is false; the option model alone is skipped when the sweep varies ``abstract.*``."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         touched = sorted(k for k in swept_keys(config) if k.split(".")[0] in LIBRARY_KEYS)
