@@ -42,9 +42,9 @@ def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tenso
     Returns:
         ``(state (n, 4) float64, tile (n,) long)``.
     """
-    table = track.tile_table()
     tile = torch.randint(0, track.n_tiles, (n,), generator=gen)
-    ox, oy, c, s, mirror, is_turn = (table[row][tile] for row in range(6))
+    t = track.tile_table().gather(tile)
+    ox, oy, c, s, mirror, is_turn = t.ox, t.oy, t.cos, t.sin, t.mirror, t.is_turn
     u = torch.rand(n, generator=gen, dtype=torch.float64)
     w = torch.rand(n, generator=gen, dtype=torch.float64)
     theta, radius = u * (math.pi / 2), 1.0 + w  # a turn in polar form around its centre (0, 1.5)

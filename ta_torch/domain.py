@@ -18,10 +18,20 @@ from typing import NamedTuple
 
 import torch
 
+from ta_torch.errors import UserError
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import Corners, UniformGrid, locate
 from ta_torch.partition import Partition, PseudoReward
-from ta_torch.sim import HEADING_STEP, MAX_SPEED, N_ACTIONS, SPEED_STEP, option_step, track_step
+from ta_torch.sim import (
+    HEADING_STEP,
+    MAX_SPEED,
+    N_ACTIONS,
+    SPEED_STEP,
+    STRAIGHT_ON,
+    option_step,
+    start_states,
+    track_step,
+)
 from ta_torch.track import TURN_CENTRE_Y, Track
 
 ACTIONS = torch.arange(N_ACTIONS)
@@ -29,8 +39,8 @@ ACTIONS = torch.arange(N_ACTIONS)
 KEEPS_SPEED_OR_SLOWS = (ACTIONS % 3) <= 1
 
 
-class DomainError(ValueError):
-    pass
+class DomainError(UserError, ValueError):
+    """A grid spacing that cannot run; the message names the key and what would be accepted."""
 
 
 @dataclass(frozen=True)
@@ -121,19 +131,26 @@ class Transition(NamedTuple):
         terminal: ``(N,)`` long, the terminal index reached (goal cell, or 0 = finish), or -1.
         corners: ``(N, C)`` global node indices and weights of the landing point; a terminal landing points at
             node ``n_nodes + terminal`` with weight one.
-        crashed: ``(N,)``.
     """
 
     state: torch.Tensor
     tile: torch.Tensor
     terminal: torch.Tensor
     corners: Corners
-    crashed: torch.Tensor
 
 
-def stall_mask(speed: torch.Tensor) -> torch.Tensor:
-    """``(N, A)`` True where an action is excluded: at zero speed, the actions that keep the car stopped."""
-    return (speed[:, None] < SPEED_STEP / 2) & KEEPS_SPEED_OR_SLOWS[None, :]
+def stall_mask(speed: torch.Tensor, crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
+    """``(N, A)`` True where an action is excluded: at zero speed, the actions that keep the car stopped.
+
+    Those are standing still (``j < 2``) and, where ``crash_ahead (N,)`` says that speeding up straight on crashes,
+    that too: the crash lands the car back in the same state. Speeding up while turning stays allowed, so a stopped
+    car always has an action (it turns away from the wall, crashing or not).
+    """
+    stopped = speed < SPEED_STEP / 2
+    mask = stopped[:, None] & KEEPS_SPEED_OR_SLOWS[None, :]
+    if crash_ahead is not None:
+        mask[:, STRAIGHT_ON] |= stopped & crash_ahead
+    return mask
 
 
 def _terminal_corners(corners: Corners, terminal: torch.Tensor, n_nodes: int) -> Corners:
@@ -173,7 +190,7 @@ class OptionDomain:
         cell = self.partition.cell(out.exit[:, 1], out.state[:, 2] - self.exit_heading, out.state[:, 3])
         terminal = torch.where(out.terminated, cell, -1)
         corners = _terminal_corners(self.grid.locate(out.state), terminal, self.n_nodes)
-        return Transition(out.state, tile, terminal, corners, out.crashed)
+        return Transition(out.state, tile, terminal, corners)
 
     @property
     def n_tiles(self) -> int:
@@ -247,7 +264,7 @@ class TrackDomain:
         terminal = torch.where(out.finished, 0, -1)
         safe_tile = out.tile.clamp(max=self.track.n_tiles - 1)
         corners = _terminal_corners(self.locate(out.state, safe_tile), terminal, self.n_nodes)
-        return Transition(out.state, out.tile, terminal, corners, out.crashed)
+        return Transition(out.state, out.tile, terminal, corners)
 
     @property
     def n_tiles(self) -> int:
@@ -260,9 +277,8 @@ class TrackDomain:
         return torch.tensor([len(self._live[t != "S"]) / straight for t in self.track.tiles], dtype=torch.float64)
 
     def start(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` copies of the SPEC start state (tile 0, local (0.05, 0), heading along the track, at rest)."""
-        state = torch.tensor([self.track.start_state()], dtype=torch.float64).repeat(n, 1)
-        return state, torch.zeros(n, dtype=torch.long)
+        """``n`` cars at the SPEC start state (``sim.start_states``)."""
+        return start_states(self.track, n)
 
     def sample(self, n: int, generator: torch.Generator,
                tile: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -69,6 +69,7 @@ class FlatController:
 
     def __init__(self, domain: TrackDomain, q: torch.Tensor):
         self.domain, self.q = domain, q
+        self.sim = TrackSim(domain.track)
 
     def reset(self, state, tile) -> None:
         return None
@@ -76,11 +77,25 @@ class FlatController:
     def act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         corners = self.domain.locate(state, tile)
         costs = action_costs(self.q, corners, torch.zeros_like(tile))
-        return greedy(costs, state[:, 3])
+        return greedy(costs, state[:, 3], self.sim.crash_ahead(state, tile))
 
 
-def regret(steps_hrl: int | None, steps_flat: int | None) -> float | None:
-    """The paper's regret ``(steps_hrl - steps_flat) / steps_hrl``; None unless both laps finished."""
+def _finished_steps(stage: dict | None) -> int | None:
+    return stage["steps"] if stage and stage.get("finished") and stage.get("steps") is not None else None
+
+
+def regret(hrl: dict | None, flat: dict | None) -> float | None:
+    """The paper's regret ``(steps_hrl - steps_flat) / steps_hrl`` of two stages' results (SPEC section 6); None
+    unless both laps finished."""
+    steps_hrl, steps_flat = _finished_steps(hrl), _finished_steps(flat)
     if steps_hrl is None or steps_flat is None:
         return None
     return (steps_hrl - steps_flat) / steps_hrl
+
+
+def speedup(hrl: dict | None, flat: dict | None) -> float | None:
+    """Flat learning CPU seconds over the abstract stage's (SPEC section 6); None when a stage is missing or the
+    abstract stage took no measurable time."""
+    if hrl is None or flat is None or not hrl.get("cpu_s"):
+        return None
+    return flat["cpu_s"] / hrl["cpu_s"]

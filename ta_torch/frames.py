@@ -2,7 +2,7 @@
 
 A straight and a left turn map by translation and rotation; a right turn is a mirrored left turn:
 ``y -> -y``, ``heading -> -heading``, actions recoded by ``i -> 2 - i`` (the sign of ``d_heading``), and the
-goal cells' ``u`` and ``h`` blocks mirrored (see ``partition.Partition.mirror``).
+goal cells' ``u`` and ``h`` blocks mirrored (cells are computed in the mirrored option frame, see ``partition``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ class TrackFrames:
     """The homomorphisms of every tile of a track, batched over cars.
 
     Attributes:
-        table: ``Track.tile_table()``, ``(8, K + 1)``.
+        table: ``Track.tile_table()``, per-tile rows of ``K + 1`` entries.
         heading_index: ``(K + 1,)`` entry heading of each tile in lattice units (row K: the finish pose).
     """
 
@@ -37,14 +37,15 @@ class TrackFrames:
         self.heading_index = torch.cat([track.heading_index(), torch.tensor([finish_index])]).to(torch.float64)
 
     def mirror(self, tile: torch.Tensor) -> torch.Tensor:
-        return self.table[4].index_select(0, tile)
+        return self.table.mirror.index_select(0, tile)
 
     def is_turn(self, tile: torch.Tensor) -> torch.Tensor:
-        return self.table[5].index_select(0, tile) > 0.5
+        return self.table.is_turn.index_select(0, tile) > 0.5
 
     def _pose(self, tile: torch.Tensor):
+        t = self.table
         # index_select, not advanced indexing: eager CPU advanced indexing is some 30x slower here
-        return (row.index_select(0, tile) for row in self.table[:5])
+        return (row.index_select(0, tile) for row in (t.ox, t.oy, t.cos, t.sin, t.mirror))
 
     def to_local(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """World states ``(N, 4)`` of cars in tiles ``(N,)`` -> option-frame states ``(N, 4)``."""

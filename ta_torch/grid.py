@@ -1,4 +1,4 @@
-"""Uniform grids: multilinear corners and weights, batched interpolation, and the scatter of TD errors.
+"""Uniform grids: multilinear corners and weights, batched interpolation, and the reduction of TD errors.
 
 A grid's nodes are laid out in C order (last dimension fastest) and addressed by one flat index, so that
 a value table is one tensor ``(B, M, *F)``: ``B`` value functions (goals, options) over ``M = prod(size)``
@@ -170,45 +170,10 @@ def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | Non
     return (values * w.reshape(1, n, c, *([1] * len(feat)))).sum(2)
 
 
-def spread_(
-    table: torch.Tensor,
-    corners: Corners,
-    delta: torch.Tensor,
-    batch: torch.Tensor | None = None,
-    action: torch.Tensor | None = None,
-) -> torch.Tensor:
-    """The inverse of ``interpolate``: add ``delta`` to the corners in proportion to their weights, in place.
-
-    Repeated indices (many cars near one node) are **summed** (``index_add_``), never overwritten.
-
-    Args:
-        table: ``(B, M)`` or ``(B, M, A)`` contiguous.
-        corners: ``(N, C)``.
-        delta: ``(N,)`` with ``batch``, else ``(B, N)`` (every table gets its own delta for each query).
-        batch: optional ``(N,)`` long: query n updates table ``batch[n]`` only.
-        action: ``(N,)`` long, required when ``table`` has an action dimension: the entry updated.
-    Returns:
-        ``table``.
-    """
-    b, m = table.shape[:2]
-    n_actions = table.shape[2] if table.dim() == 3 else 1
-    if table.dim() == 3 and action is None:
-        raise ValueError("spread_: a (B, M, A) table needs the action of each query")
-    col = corners.index * n_actions + (action[:, None] if action is not None else 0)  # (N, C)
-    w = corners.weight.to(table.dtype)
-    if batch is not None:
-        flat_index = batch[:, None] * (m * n_actions) + col
-        table.view(-1).index_add_(0, flat_index.reshape(-1), (w * delta[:, None].to(table.dtype)).reshape(-1))
-    else:
-        contrib = w[None] * delta[:, :, None].to(table.dtype)  # (B, N, C)
-        table.view(b, -1).index_add_(1, col.reshape(-1), contrib.reshape(b, -1))
-    return table
-
-
 def entry_sums(entry: torch.Tensor, weight: torch.Tensor, values: torch.Tensor
                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Reduce weighted contributions to the distinct entries they touch (for explicit, stable reductions of
-    simultaneous updates instead of ``spread_``'s plain sum).
+    simultaneous updates, instead of a plain ``index_add_`` sum).
 
     Args:
         entry: ``(K,)`` long flat entry of each contribution (e.g. ``node * n_actions + action``).

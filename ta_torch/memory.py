@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from ta_torch.domain import GridSpacing
+from ta_torch.errors import UserError
 from ta_torch.partition import Partition
 from ta_torch.sim import N_ACTIONS
 from ta_torch.track import Track
@@ -32,7 +33,7 @@ CAR_GOAL_BYTES = N_ACTIONS * FLOAT * CORNERS * 4
 ABSTRACT_CAR_GOAL_BYTES = FLOAT * CORNERS * 4
 
 
-class MemoryBudgetError(MemoryError):
+class MemoryBudgetError(UserError, MemoryError):
     """A stage that would not fit in memory; the message gives the estimate and the setting to change."""
 
 

@@ -35,16 +35,16 @@ import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
-from ta_torch.abstract import run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid
 from ta_torch.io import atomic_write
 from ta_torch.library import defining_metadata
-from ta_torch.options import OptionExecutor, OptionLibrary
+from ta_torch.options import OptionExecutor, OptionLibrary, run_options
 from ta_torch.sim import TrackSim
 from ta_torch.track import START_X, make_track
 
-FORMAT_VERSION = "3"  # 3: options not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
+FORMAT_VERSION = "4"  # 3: options not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
+# 4: options never speed up straight on into a wall from a stop; true costs by one gather for every goal
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
@@ -167,7 +167,6 @@ class ContextModel:
         self.settings = settings
         self.n_goals = library.n_goals
         self.track = make_track(context.rstrip("F"), closed=False)
-        self.sim = TrackSim(self.track)
         self.frames = TrackFrames(self.track)
         self.executor = OptionExecutor(library, self.frames)
         self.grid = library.sets[context[0]].grid
@@ -183,8 +182,9 @@ class ContextModel:
         start = self.frames.to_world(local, torch.zeros(n, dtype=torch.long))
         # An option is expected to take V_g(s) steps (its true cost); on the track it can take longer only when it
         # lands past its exit outside the next tile and crashes there, again and again. Cut it off after
-        # ``stuck_slack`` steps more than expected (and never later than the step limit). Options more than
-        # ``prune_margin`` steps slower here than the fastest are not run (they count as failed from this state).
+        # ``stuck_slack`` steps more than expected (and never later than the step limit). Options expected to take the
+        # step limit or more, and those more than ``prune_margin`` steps slower here than the fastest, are not run:
+        # they are stored as skipped from this state.
         costs = self.executor.true_costs(start, torch.zeros(n, dtype=torch.long))
         expected = costs.reshape(-1)
         limit = (expected.ceil() + cfg.stuck_slack).clamp(max=cfg.option_step_limit)
@@ -194,12 +194,10 @@ class ContextModel:
         limit = torch.where(hopeless, 0, limit).long()
         tile = torch.zeros(n * g, dtype=torch.long)
         goal = torch.arange(g).repeat(n)
-        end, _, finished, failed, _ = run_options(self.sim, self.executor, start.repeat_interleave(g, 0),
-                                                  tile, goal, limit)
-        cell = self.executor.exit_cell(end, tile)
-        return {"finished": finished.view(n, g), "failed": failed.view(n, g), "skipped": hopeless.view(n, g),
-                "cell": cell.view(n, g),
-                "end": end.view(n, g, 4)}
+        ran = run_options(self.executor, start.repeat_interleave(g, 0), tile, goal, limit)
+        cell = self.executor.exit_cell(ran.state, tile)
+        return {"finished": ran.finished.view(n, g), "failed": ran.failed.view(n, g), "skipped": hopeless.view(n, g),
+                "cell": cell.view(n, g), "end": ran.state.view(n, g, 4)}
 
     def add(self, local: torch.Tensor, key: torch.Tensor, batch: int = _CARS_PER_BATCH) -> None:
         """Simulate and store the outcomes of states ``(n, 4)`` with distinct keys not yet in the table."""

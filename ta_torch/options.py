@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import NamedTuple
 
 import torch
 
@@ -18,6 +19,7 @@ from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.grid import UniformGrid, interpolate
 from ta_torch.learners.base import Logger, greedy, no_log
 from ta_torch.partition import Partition, PseudoReward
+from ta_torch.sim import TrackSim
 from ta_torch.track import exit_frame
 
 TILE_KINDS = ("S", "L")  # the two option sets; "R" tiles use "L" mirrored
@@ -97,6 +99,7 @@ class OptionExecutor:
     def __init__(self, library: OptionLibrary, frames: TrackFrames):
         self.library = library
         self.frames = frames
+        self.sim = TrackSim(frames.track)
         self.kind_of_tile = frames.is_turn(torch.arange(frames.track.n_tiles))  # True -> "L" set
 
     def _by_kind(self, tile: torch.Tensor):
@@ -114,10 +117,9 @@ class OptionExecutor:
         local = self.frames.to_local(state, tile)
         out = torch.empty(state.shape[0], self.library.n_goals, dtype=torch.float32)
         for opts, idx in self._by_kind(tile):
-            part = local if idx is None else local.index_select(0, idx)
-            values = interpolate(opts.v_true[:, :, None], opts.grid.locate(part))[..., 0].t()
+            values = opts.true_costs_all_goals(local if idx is None else local.index_select(0, idx))
             if idx is None:
-                out = values.contiguous()
+                out = values
             else:
                 out[idx] = values
         return out
@@ -126,10 +128,12 @@ class OptionExecutor:
         """Track actions ``(N,)`` of cars following option ``goal (N,)`` (in the option frame's numbering)."""
         local = self.frames.to_local(state, tile)
         action = torch.empty(state.shape[0], dtype=torch.long)
+        crash_ahead = self.sim.crash_ahead(state, tile)  # on the track: past the exit it depends on the next tile
         for opts, idx in self._by_kind(tile):
             part = local if idx is None else local.index_select(0, idx)
             g = goal if idx is None else goal.index_select(0, idx)
-            chosen = greedy(interpolate(opts.q, opts.grid.locate(part), g), part[:, 3])
+            crash = crash_ahead if crash_ahead is None or idx is None else crash_ahead.index_select(0, idx)
+            chosen = greedy(interpolate(opts.q, opts.grid.locate(part), g), part[:, 3], crash)
             if idx is None:
                 action = chosen
             else:
@@ -143,3 +147,51 @@ class OptionExecutor:
         _, ey = exit_frame(local[:, 0], local[:, 1], turn)
         h_rel = local[:, 2] - torch.where(turn, torch.pi / 2, 0.0)
         return self.library.partition.cell(ey, h_rel, local[:, 3])
+
+
+class OptionRun(NamedTuple):
+    """Where N cars' options ended (``run_options``).
+
+    Attributes:
+        state, tile: ``(N, 4)`` end states and ``(N,)`` tiles (the next tile for an option that went on).
+        finished: ``(N,)`` the car crossed the finish line.
+        failed: ``(N,)`` the option was still running at its step limit (cut off).
+        steps: ``(N,)`` steps the option took.
+    """
+
+    state: torch.Tensor
+    tile: torch.Tensor
+    finished: torch.Tensor
+    failed: torch.Tensor
+    steps: torch.Tensor
+
+
+def run_options(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor,
+                step_limit: torch.Tensor | int) -> OptionRun:
+    """Run option ``goal (N,)`` of each car on the executor's track until it leaves its tile, finishes, or is cut
+    off (a loop over time, batched over the cars still running).
+
+    Args:
+        step_limit: ``(N,)`` or one number: a car still in its option after this many steps is cut off
+            (0: not run at all).
+    """
+    n = state.shape[0]
+    limit = torch.as_tensor(step_limit).expand(n)
+    finished = torch.zeros(n, dtype=torch.bool)
+    steps = torch.zeros(n, dtype=torch.long)
+    state, tile = state.clone(), tile.clone()
+    idx = (limit > 0).nonzero().flatten()
+    active = limit > 0
+    for _ in range(int(limit.max()) if n else 0):
+        if len(idx) == 0:
+            break
+        s, k = state.index_select(0, idx), tile.index_select(0, idx)
+        out = executor.sim.step(s, k, executor.act(s, k, goal.index_select(0, idx)))
+        state[idx], tile[idx] = out.state, out.tile
+        steps[idx] += 1
+        finished[idx] = out.finished
+        done = out.advanced | out.finished
+        active[idx] = ~done
+        keep = ~done & (steps[idx] < limit[idx])
+        idx = idx[keep]
+    return OptionRun(state, tile, finished, active, steps)

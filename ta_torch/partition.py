@@ -15,11 +15,12 @@ from dataclasses import dataclass
 
 import torch
 
+from ta_torch.errors import UserError, check_positive_int
 from ta_torch.sim import HEADING_STEP, MAX_SPEED, SPEED_STEP
 
 
-class PartitionError(ValueError):
-    pass
+class PartitionError(UserError, ValueError):
+    """A partition or pseudo-reward setting that cannot run; the message names the key."""
 
 
 @dataclass(frozen=True)
@@ -32,9 +33,7 @@ class Partition:
 
     def __post_init__(self):
         for key in ("n_u", "n_h", "n_v"):
-            value = getattr(self, key)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise PartitionError(f"partition.{key} must be a positive integer (1, 2, ...); got {value!r}")
+            check_positive_int(f"partition.{key}", getattr(self, key), PartitionError)
         n_speeds = round(MAX_SPEED / SPEED_STEP)
         if self.n_v > n_speeds:
             raise PartitionError(
@@ -73,11 +72,6 @@ class Partition:
         bh = torch.div(cell, self.n_v, rounding_mode="floor") % self.n_h
         bu = torch.div(cell, self.n_v * self.n_h, rounding_mode="floor")
         return torch.stack([bu, bh, bv], dim=-1)
-
-    def mirror(self, cell: torch.Tensor) -> torch.Tensor:
-        """The mirror image of cells (``u`` and ``h`` blocks reversed)."""
-        b = self.blocks(cell)
-        return ((self.n_u - 1 - b[..., 0]) * self.n_h + (self.n_h - 1 - b[..., 1])) * self.n_v + b[..., 2]
 
     def block_distance(self) -> torch.Tensor:
         """``(n_cells, n_cells)`` L1 distance between cells in blocks."""

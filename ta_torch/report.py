@@ -10,10 +10,7 @@ A lap that did not finish reads ``not finished``, never a number; a stage switch
 has no flat stage, its regret and speed-up use the flat result of the same track from another job of the sweep,
 or from ``--baseline`` (a results.json, or a directory searched for them, e.g. the paper-tables sweep).
 
-Two Hydra callbacks, set in ``conf/experiment/*.yaml`` under ``hydra.callbacks``:
-    ``SweepReport`` writes the report when the sweep ends (``on_multirun_end``);
-    ``LibraryWarmup`` learns (or loads) the option library once before the jobs start (``on_multirun_start``), so
-    that parallel jobs of a sweep that all need the same library load it instead of each learning it.
+A sweep writes its report when it ends through the Hydra callback ``callbacks.SweepReport``.
 """
 
 from __future__ import annotations
@@ -27,9 +24,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from hydra.experimental.callback import Callback
-from omegaconf import DictConfig, OmegaConf
-
+from ta_torch.evaluate import regret, speedup
 from ta_torch.track import STANDARD_TRACKS
 
 log = logging.getLogger("ta_torch.report")
@@ -157,18 +152,12 @@ class Baselines:
     def regret(self, job: Job) -> float | None:
         if "regret" in job.results:
             return job.results["regret"]
-        hrl, flat = job.stage("hrl"), self.for_job(job)
-        if hrl is None or flat is None or not hrl.get("finished") or not flat.get("finished"):
-            return None
-        return (hrl["steps"] - flat["steps"]) / hrl["steps"]
+        return regret(job.stage("hrl"), self.for_job(job))
 
     def speedup(self, job: Job) -> float | None:
         if "speedup" in job.results:
             return job.results["speedup"]
-        hrl, flat = job.stage("hrl"), self.for_job(job)
-        if hrl is None or flat is None or not hrl.get("cpu_s"):
-            return None
-        return flat["cpu_s"] / hrl["cpu_s"]
+        return speedup(job.stage("hrl"), self.for_job(job))
 
 
 def _library(hrl: dict | None) -> dict:
@@ -351,76 +340,6 @@ def write_report(sweep_dir: Path | str, kind: str = "auto", baseline: list[Path 
     path = sweep_dir / f"report_{kind}.md"
     path.write_text("\n".join(parts))
     return path
-
-
-# ---- Hydra callbacks ----
-
-# Top-level config keys that define an option library (its file name is a hash of them).
-LIBRARY_KEYS = ("grid", "partition", "pseudo_reward", "low_level", "library", "seed")
-
-
-def swept_keys(config: DictConfig) -> set[str]:
-    """Config keys a sweep varies: ``hydra.sweeper.params`` and the command line's sweep overrides."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    params = OmegaConf.select(config, "hydra.sweeper.params") or {}
-    lines = [f"{k}={v}" for k, v in params.items()] + list(OmegaConf.select(config, "hydra.overrides.task") or [])
-    keys = set()
-    for override in OverridesParser.create().parse_overrides(lines):
-        if override.is_sweep_override():
-            keys.add(override.get_key_element().lstrip("+~").split("@")[0])
-    return keys
-
-
-class SweepReport(Callback):
-    """Write the sweep's report when it ends. ``kind``: auto, tables, coarseness or transfer; ``baseline``: paths
-    of flat results for jobs that ran without one (see ``write_report``)."""
-
-    def __init__(self, kind: str = "auto", baseline: list[str] | None = None):
-        self.kind, self.baseline = kind, list(baseline or [])
-
-    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        sweep_dir = Path(config.hydra.sweep.dir)
-        try:
-            path = write_report(sweep_dir, self.kind, self.baseline)
-        except Exception:  # the jobs' results are on disk; a report error must not hide them
-            log.exception("sweep report failed; rerun: python -m ta_torch.report %s --kind %s", sweep_dir, self.kind)
-            return
-        log.info("sweep report: %s", path)
-
-
-class LibraryWarmup(Callback):
-    """Before the jobs start, learn (or load) the option library they will all share, and the DP learner's option
-    model of every tile context, so that parallel jobs load them instead of each building them. Skipped when the
-    sweep varies a key that defines the library (then each job needs its own), when the HRL stage is off, or when
-    ``library.reuse`` is false; the option model alone is skipped when the sweep varies ``abstract.*``."""
-
-    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        touched = sorted(k for k in swept_keys(config) if k.split(".")[0] in LIBRARY_KEYS)
-        job_cfg = OmegaConf.create({k: v for k, v in OmegaConf.to_container(config).items() if k != "hydra"})
-        if touched or not job_cfg.stages.hrl or not job_cfg.library.reuse:
-            why = f"the sweep varies {', '.join(touched)}" if touched else "the HRL stage or library reuse is off"
-            log.info("library warm-up skipped: %s", why)
-            return
-        import torch
-
-        from ta_torch.app import obtain_library, obtain_option_model, plan
-        from ta_torch.option_model import CONTEXTS
-        from ta_torch.tb import Board
-
-        job_cfg.stages.flat = False  # only the library is needed here
-        p = plan(job_cfg)
-        # the warm-up runs alone, before the jobs: it may use every core, whatever threads each job gets
-        torch.set_num_threads(max(torch.get_num_threads(), job_cfg.threads or 1))
-        with Board(None, heartbeat=True) as board:
-            library, loaded = obtain_library(p, board, reuse=True)
-        log.info("library warm-up: %s %s; every job loads it", "loaded" if loaded else "learned", p.library_path)
-        if any(k.split(".")[0] == "abstract" for k in swept_keys(config)):
-            log.info("option model warm-up skipped: the sweep varies the abstract learner; each job builds its own")
-            return
-        _, model = obtain_option_model(p, library, CONTEXTS)  # every context: the jobs' tracks may use any
-        if model is not None:
-            log.info("option model warm-up: built %s, loaded %s (%s)", model["built"], model["loaded"], model["dir"])
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import torch
 
-from ta_torch.track import Track, exit_frame, exit_margin, tile_margin
+from ta_torch.track import TileTable, Track, exit_frame, exit_margin, tile_margin
 
 # The dynamics constants, in one place.
 HEADING_STEP = math.radians(10.0)  # rad per heading change
@@ -22,6 +22,7 @@ SPEED_STEP = 0.1  # m per step per speed change
 MAX_SPEED = 0.4
 N_SPEEDS = 5  # 0, 0.1, ..., 0.4
 N_ACTIONS = 9
+STRAIGHT_ON = 5  # keep the heading, speed up (i = 1, j = 2): the same action in a mirrored frame
 DYNAMICS = {
     "heading_step_deg": 10.0, "speed_step": SPEED_STEP, "max_speed": MAX_SPEED, "n_actions": N_ACTIONS,
     "half_width": 0.5, "turn_radii": [1.0, 2.0],
@@ -85,7 +86,6 @@ class StepResult(NamedTuple):
         finished: ``(N,)`` crossed the last tile's exit edge.
         crashed: ``(N,)`` the move was illegal.
         advanced: ``(N,)`` the car moved into tile ``k + 1`` (its option terminated).
-        local: ``(N, 2)`` position in the (mirrored) local frame of the tile in ``tile``.
     """
 
     state: torch.Tensor
@@ -93,7 +93,6 @@ class StepResult(NamedTuple):
     finished: torch.Tensor
     crashed: torch.Tensor
     advanced: torch.Tensor
-    local: torch.Tensor
 
 
 def to_local(x: torch.Tensor, y: torch.Tensor, ox: torch.Tensor, oy: torch.Tensor, c: torch.Tensor,
@@ -107,25 +106,24 @@ def to_local(x: torch.Tensor, y: torch.Tensor, ox: torch.Tensor, oy: torch.Tenso
 STAY, ADVANCE, FINISH, CRASH = 0, 1, 2, 3
 
 
-def track_step(table: torch.Tensor, n_tiles: int, state: torch.Tensor, tile: torch.Tensor,
+def track_step(table: TileTable, n_tiles: int, state: torch.Tensor, tile: torch.Tensor,
                action: torch.Tensor) -> StepResult:
     """One step of N cars on a track.
 
     Args:
-        table: ``Track.tile_table()``, ``(8, K + 1)`` float64.
+        table: ``Track.tile_table()``, float64 rows of ``K + 1`` entries.
         n_tiles: K.
         state: ``(N, 4)`` float64 states ``(x, y, heading, velocity)``.
         tile: ``(N,)`` long tile index of each car.
         action: ``(N,)`` long actions in ``[0, 9)``.
     """
-    # index_select, not advanced indexing: eager CPU advanced indexing is some 30x slower here
-    ox, oy, c, s, mirror, turn, mirror_next, turn_next = (row.index_select(0, tile) for row in table)
-    is_turn, is_turn_next = turn > 0.5, turn_next > 0.5
+    t = table.gather(tile)
+    is_turn, is_turn_next = t.is_turn > 0.5, t.is_turn_next > 0.5
     mv = move(state, action)
-    lx, ly = to_local(mv.x, mv.y, ox, oy, c, s, mirror)
+    lx, ly = to_local(mv.x, mv.y, t.ox, t.oy, t.cos, t.sin, t.mirror)
     ex, ey = exit_frame(lx, ly, is_turn)
     # Entry frame of tile k + 1 (mirrored for its own type): un-mirror with k's sign, mirror with k+1's.
-    ny = ey * mirror * mirror_next
+    ny = ey * t.mirror * t.mirror_next
     last = tile == n_tiles - 1
     onward = torch.where(last, torch.ones_like(ex), tile_margin(ex, ny, is_turn_next))
     code = torch.where(
@@ -134,16 +132,11 @@ def track_step(table: torch.Tensor, n_tiles: int, state: torch.Tensor, tile: tor
     )
     legal = code != CRASH
     advanced = code == ADVANCE
-    old_lx, old_ly = to_local(state[:, 0], state[:, 1], ox, oy, c, s, mirror)
     new_state = torch.stack([
         torch.where(legal, mv.x, state[:, 0]), torch.where(legal, mv.y, state[:, 1]), mv.heading,
         torch.where(legal, mv.speed, 0.0),
     ], dim=1)
-    local = torch.stack([
-        torch.where(advanced, ex, torch.where(legal, lx, old_lx)),
-        torch.where(advanced, ny, torch.where(legal, ly, old_ly)),
-    ], dim=1)
-    return StepResult(new_state, tile + advanced.long(), code == FINISH, ~legal, advanced, local)
+    return StepResult(new_state, tile + advanced.long(), code == FINISH, ~legal, advanced)
 
 
 class OptionStepResult(NamedTuple):
@@ -191,6 +184,23 @@ class TrackSim:
         return self._step(self.table, self.n_tiles, state, tile, action)
 
     def start(self, n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-        """``n`` cars at the start state: ``(n, 4)`` states and ``(n,)`` tiles."""
-        s = torch.tensor(self.track.start_state(), dtype=torch.float64).expand(n, 4).clone()
-        return s, torch.zeros(n, dtype=torch.long)
+        """``n`` cars at the start state (``start_states``)."""
+        return start_states(self.track, n)
+
+    def crash_ahead(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor | None:
+        """``(N,)``: True for stopped cars that would crash speeding up straight on (``STRAIGHT_ON``), which lands
+        them back in the same state; ``None`` when no car is stopped (the common case costs one comparison)."""
+        stopped = (state[:, 3] < SPEED_STEP / 2).nonzero().flatten()
+        if len(stopped) == 0:
+            return None
+        out = torch.zeros(state.shape[0], dtype=torch.bool)
+        action = torch.full((len(stopped),), STRAIGHT_ON, dtype=torch.long)
+        out[stopped] = self.step(state.index_select(0, stopped), tile.index_select(0, stopped), action).crashed
+        return out
+
+
+def start_states(track: Track, n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` cars at the SPEC start state (tile 0, local ``(0.05, 0)``, heading along the track, at rest):
+    ``(n, 4)`` float64 states and ``(n,)`` tiles."""
+    state = torch.tensor(track.start_state(), dtype=torch.float64).expand(n, 4).clone()
+    return state, torch.zeros(n, dtype=torch.long)

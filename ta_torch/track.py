@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
+
+from ta_torch.errors import UserError
 
 # Geometry of the tile types in their local frame (metres).
 HALF_WIDTH = 0.5  # the track is 1 m wide
@@ -35,7 +38,7 @@ STANDARD_TRACKS = {
 }
 
 
-class TrackError(ValueError):
+class TrackError(UserError, ValueError):
     """A track definition that cannot be driven; the message names the tile and what is accepted."""
 
 
@@ -62,6 +65,32 @@ def _snap(value: float) -> float:
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+class TileTable(NamedTuple):
+    """Per-tile constants of a track, each ``(K + 1,)`` (entry ``K``: a straight sentinel at the finish pose).
+
+    Attributes:
+        ox, oy: the tile's entry point (m).
+        cos, sin: of its entry heading.
+        mirror: -1 for a right turn, +1 otherwise.
+        is_turn: 1.0 for a turn, 0.0 for a straight.
+        mirror_next, is_turn_next: the same of the tile after it.
+    """
+
+    ox: torch.Tensor
+    oy: torch.Tensor
+    cos: torch.Tensor
+    sin: torch.Tensor
+    mirror: torch.Tensor
+    is_turn: torch.Tensor
+    mirror_next: torch.Tensor
+    is_turn_next: torch.Tensor
+
+    def gather(self, tile: torch.Tensor) -> TileTable:
+        """The constants of each car's tile ``(N,)``, each ``(N,)`` (``index_select``: eager CPU advanced
+        indexing is some 30x slower here)."""
+        return TileTable(*(row.index_select(0, tile) for row in self))
 
 
 @dataclass(frozen=True)
@@ -98,24 +127,17 @@ class Track:
         p = self.start.compose(START_X, 0.0, 0.0)
         return (p.x, p.y, self.start.heading, 0.0)
 
-    def tile_table(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        """Per-tile constants for the batched simulator, shape ``(8, K + 1)`` (one row per constant, so that
-        each is gathered as a 1-D table: inductor gathers 1-D tables ten times faster than rows).
-
-        Rows: ``ox, oy, cos, sin, mirror, is_turn, mirror_next, is_turn_next`` where ``(ox, oy)`` is
-        the entry point, ``cos, sin`` of the entry heading, ``mirror`` is -1 for a right turn and +1
-        otherwise. Row ``K`` is a sentinel (a straight) so that ``k + 1`` can be gathered for every tile.
-        """
-        rows = []
+    def tile_table(self, dtype: torch.dtype = torch.float64) -> TileTable:
+        """Per-tile constants for the batched simulator, each a 1-D ``(K + 1,)`` tensor (inductor gathers 1-D
+        tables ten times faster than rows of a matrix). Entry ``K`` is a sentinel (a straight at the finish
+        pose) so that ``k + 1`` can be gathered for every tile."""
         types = self.tiles + "S"
-        for k, pose in enumerate(self.entries):
-            rows.append([
-                pose.x, pose.y, _snap(math.cos(pose.heading)), _snap(math.sin(pose.heading)),
-                -1.0 if types[k] == "R" else 1.0, float(types[k] != "S"),
-                -1.0 if types[k + 1] == "R" else 1.0, float(types[k + 1] != "S"),
-            ])
+        rows = [[p.x, p.y, _snap(math.cos(p.heading)), _snap(math.sin(p.heading)),
+                 -1.0 if types[k] == "R" else 1.0, float(types[k] != "S"),
+                 -1.0 if types[k + 1] == "R" else 1.0, float(types[k + 1] != "S")]
+                for k, p in enumerate(self.entries)]
         rows.append([self.finish.x, self.finish.y, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0])
-        return torch.tensor(rows, dtype=dtype).t().contiguous()
+        return TileTable(*torch.tensor(rows, dtype=dtype).t().contiguous())
 
     def heading_index(self) -> torch.Tensor:
         """Entry heading of every tile in units of the 10 degree heading lattice, shape ``(K,)``."""
@@ -147,11 +169,6 @@ def tile_margin(lx: torch.Tensor, ly: torch.Tensor, is_turn: torch.Tensor | bool
 def exit_margin(ex: torch.Tensor, ey: torch.Tensor) -> torch.Tensor:
     """``> 0`` when ahead of the exit edge and at most half a track width (plus ``EPS``) to either side."""
     return torch.minimum(ex, HALF_WIDTH + 2 * EPS - ey.abs())
-
-
-def beyond_exit(ex: torch.Tensor, ey: torch.Tensor) -> torch.Tensor:
-    """Ahead of the exit edge and at most half a track width to either side."""
-    return exit_margin(ex, ey) > 0
 
 
 def exit_frame(lx: torch.Tensor, ly: torch.Tensor, is_turn: torch.Tensor | bool):
@@ -201,7 +218,7 @@ def _first_overlap(tiles: str, entries: list[Pose]) -> tuple[int, int, tuple[flo
             _, lo_i, hi_i = boxes[i]
             if (lo_j > hi_i + 2.0).any() or (lo_i > hi_j + 2.0).any():
                 continue
-            ox, oy, c, s, m, turn = table[:6, i].tolist()
+            ox, oy, c, s, m, turn = (float(row[i]) for row in table[:6])
             dx, dy = wj[:, 0] - ox, wj[:, 1] - oy
             lx, ly = c * dx + s * dy, m * (-s * dx + c * dy)
             if turn:
@@ -271,7 +288,13 @@ def make_track(
     return Track(tiles, start, closes, tuple(entries), finish, name or tiles)
 
 
-def standard_track(name: str) -> Track:
+def standard_track_tiles(name: str) -> str:
+    """The tile string of a standard track (``STANDARD_TRACKS``)."""
     if name not in STANDARD_TRACKS:
-        raise TrackError(f"unknown standard track {name!r}; choose one of {sorted(STANDARD_TRACKS)}")
-    return make_track(STANDARD_TRACKS[name], name=name)
+        raise TrackError(f"unknown standard track {name!r}; choose one of {', '.join(sorted(STANDARD_TRACKS))}, "
+                         "or give track.tiles")
+    return STANDARD_TRACKS[name]
+
+
+def standard_track(name: str) -> Track:
+    return make_track(standard_track_tiles(name), name=name)

@@ -6,14 +6,15 @@ import torch
 from reference_sim import replay_trajectory
 from test_frames import _random_library
 
-from ta_torch.abstract import AbstractPolicy, AbstractQLearning, HRLController
-from ta_torch.abstract_dp import AbstractDP, tile_context
+from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.domain import GridSpacing
 from ta_torch.evaluate import drive
 from ta_torch.frames import TrackFrames
 from ta_torch.learners import ValueIteration
+from ta_torch.option_model import tile_context
 from ta_torch.options import OptionExecutor, learn_library
 from ta_torch.partition import Partition, PseudoReward
+from ta_torch.policy import AbstractPolicy, HRLController
 from ta_torch.track import make_track
 
 _LIB = {}
@@ -34,20 +35,20 @@ def test_tile_context_mirrors_right_turns():
 def test_dp_learns_a_lap_that_replays_and_reuses_outcomes_across_tiles():
     track = make_track("SSSSSSSSLSS")
     learner = AbstractDP(samples_per_cell=2)
-    policy = learner.learn(track, _library())
-    lap = drive(track, HRLController(policy), "hrl", 400)
+    result = learner.learn(track, _library())
+    lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
     # straights followed by straights share one context: their entry states are simulated once
-    assert learner.stats["simulated"] == learner.stats["distinct_entries"] < learner.stats["model_samples"]
-    assert set(learner.stats["contexts"]) == {"SS", "SL", "LS", "SF"}
+    assert result.stats["simulated"] == result.stats["distinct_entries"] < result.stats["model_samples"]
+    assert set(result.stats["contexts"]) == {"SS", "SL", "LS", "SF"}
 
 
 def test_abstract_qlearning_learns_a_lap_that_replays():
     track = make_track("SSLSS")
     learner = AbstractQLearning(n_cars=256, n_steps=300, seed=2)
-    policy = learner.learn(track, _library())
-    assert learner.stats["laps"] > 0
-    lap = drive(track, HRLController(policy), "hrl", 400)
+    result = learner.learn(track, _library())
+    assert result.stats["laps"] > 0
+    lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
 
 

@@ -106,10 +106,10 @@ def _nan_learn(self, domain, true_values=False, log=None, checkpoint=None):
 
 
 def _nan_completion(learn):
-    def learn_then_break(self, track, library, log=lambda *a: None):
-        policy = learn(self, track, library, log=log)
-        policy.completion.view(-1)[0] = math.inf
-        return policy
+    def learn_then_break(self, track, library, model=None, log=lambda *a: None):
+        result = learn(self, track, library, model=model, log=log)
+        result.policy.completion.view(-1)[0] = math.inf
+        return result
     return learn_then_break
 
 

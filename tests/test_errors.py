@@ -60,12 +60,12 @@ BAD_CONFIGS = [
          r"abstract\._target_='ta_torch\.abstract\.Nope' cannot be imported.*choose one of qlearning"),
     case(["low_level=qlearning", "low_level.alpha=0"], ValueError, r"low_level\.alpha must be in \(0, 1\]; got 0"),
     # step limits
-    case("eval.max_steps=0", ValueError, r"eval\.max_steps must be a positive integer; got 0"),
-    case("low_level.max_sweeps=0", ValueError, r"low_level\.max_sweeps must be >= 1; got 0"),
-    case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps must be >= 1; got 0"),
-    case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit must be an integer >= 1; got 0"),
+    case("eval.max_steps=0", ValueError, r"eval\.max_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
+    case("low_level.max_sweeps=0", ValueError, r"low_level\.max_sweeps must be a positive integer \(1, 2, \.\.\.\); got 0"),
+    case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
+    case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit must be a positive integer \(1, 2, \.\.\.\); got 0"),
     case("abstract.precompute=maybe", ValueError, r"abstract\.precompute must be true or false; got 'maybe'"),
-    case(["abstract=qlearning", "abstract.n_steps=0"], ValueError, r"abstract\.n_steps must be an integer >= 1; got 0"),
+    case(["abstract=qlearning", "abstract.n_steps=0"], ValueError, r"abstract\.n_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
     # memory
     case(["low_level=qlearning", "low_level.n_cars=10000000000"], MemoryBudgetError,
          r"the flat stage needs about [\d.]+ GiB .*10000000000 cars [\d.]+ GiB.* GiB is available; "
@@ -77,7 +77,7 @@ BAD_CONFIGS = [
     # everything else
     case("pseudo_reward.mode=weird", ValueError, r"pseudo_reward\.mode must be 'graded' or 'constant'; got 'weird'"),
     case("+stages.unknown=true", ValueError, r"stages\.unknown is not a stage; the stages are flat and hrl"),
-    case("threads=0", ValueError, r"threads must be a positive integer; got 0"),
+    case("threads=0", ValueError, r"threads must be a positive integer \(1, 2, \.\.\.\); got 0"),
 ]
 
 PLAN_SECONDS: dict[str, float] = {}

@@ -20,7 +20,8 @@ from hydra.utils import instantiate
 import ta_torch.app
 import ta_torch.memory
 from ta_torch.app import plan
-from ta_torch.report import LibraryWarmup, SweepReport, load_jobs, main, swept_keys, write_report
+from ta_torch.callbacks import LibraryWarmup, SweepReport, swept_keys
+from ta_torch.report import load_jobs, main, write_report
 from ta_torch.track import STANDARD_TRACKS
 
 EXPERIMENTS = sorted(p.stem for p in (Path(ta_torch.app.CONF_DIR) / "experiment").glob("*.yaml"))
@@ -91,9 +92,9 @@ def test_paper_tables_sweeps_m1_to_m4_with_the_papers_setup(compose):
 
 def test_coarseness_partitions_and_overrides(compose):
     cfg = compose(["+experiment=coarseness"])
-    assert cfg.track.name == "m4" and cfg.hydra.sweeper.params.partition == "c1,c3,c5,c7"
+    assert cfg.track.name == "m4" and cfg.hydra.sweeper.params.partition == "single,c3,paper,c7"
     cells = []
-    for choice in ("c1", "c3", "c5", "c7"):
+    for choice in ("single", "c3", "paper", "c7"):
         part = compose(["+experiment=coarseness", f"partition={choice}"], hydra_config=False).partition
         cells.append((part.n_u, part.n_h, part.n_v))
     assert cells == [(1, 1, 1), (3, 3, 2), (5, 5, 4), (7, 7, 4)]
@@ -122,7 +123,7 @@ def test_experiment_composes_for_slurm(compose, name):
 def test_library_warmup_is_skipped_when_the_sweep_varies_the_library(compose, tmp_path, caplog):
     cfg = compose(["+experiment=coarseness", f"library.dir={tmp_path}"])
     assert swept_keys(cfg) == {"partition"}
-    caplog.set_level("INFO", logger="ta_torch.report")
+    caplog.set_level("INFO", logger="ta_torch.callbacks")
     LibraryWarmup().on_multirun_start(cfg)
     assert "library warm-up skipped: the sweep varies partition" in caplog.text
     assert not list(tmp_path.iterdir())

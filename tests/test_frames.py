@@ -92,8 +92,9 @@ def test_goal_cells_of_mirrored_states_are_mirrored_cells():
     ey = torch.rand(1000, generator=g, dtype=torch.float64) - 0.5
     h = torch.randint(-8, 9, (1000,), generator=g).double() * HEADING_STEP
     v = torch.randint(1, 5, (1000,), generator=g).double() / 10
-    assert torch.equal(partition.cell(-ey, -h, v), partition.mirror(partition.cell(ey, h, v)))
-    assert torch.equal(partition.mirror(partition.mirror(torch.arange(100))), torch.arange(100))
+    b = partition.blocks(partition.cell(ey, h, v))  # the mirror image: u and h blocks reversed, v kept
+    mirrored = ((partition.n_u - 1 - b[:, 0]) * partition.n_h + (partition.n_h - 1 - b[:, 1])) * partition.n_v + b[:, 2]
+    assert torch.equal(partition.cell(-ey, -h, v), mirrored)
 
 
 def test_partition_blocks_cover_the_termination_set():

@@ -1,4 +1,4 @@
-"""Uniform grids: locate, interpolate and spread_ against grid_sample, manual wraps and their adjoint identity."""
+"""Uniform grids: locate and interpolate against grid_sample and manual wraps; entry_sums against a loop."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from ta_torch.grid import UniformGrid, interpolate, locate, spread_
+from ta_torch.grid import UniformGrid, interpolate, locate
 
 DTYPE = torch.float64
 
@@ -140,43 +140,6 @@ def test_interpolate_with_batch_index_reads_one_table_per_query():
 
 def _dot(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a * b).sum())
-
-
-def test_spread_is_the_adjoint_of_interpolate():
-    grid = UniformGrid(low=(0.0, -0.5, -math.pi), spacing=(0.1, 0.1, math.radians(10)), size=(11, 11, 36),
-                       periodic=(False, False, True))
-    gen = _gen(7)
-    n, b, a = 3000, 3, 9
-    corners = grid.locate(random_coords(grid, n, gen))
-    # Every table gets its own delta per query: <interpolate(u), v> == <u, spread(v)>.
-    u, v = torch.randn(b, grid.n_nodes, generator=gen, dtype=DTYPE), torch.randn(b, n, generator=gen, dtype=DTYPE)
-    spread = spread_(torch.zeros(b, grid.n_nodes, dtype=DTYPE), corners, v)
-    assert _dot(interpolate(u, corners), v) == pytest.approx(_dot(u, spread), rel=1e-12)
-    # One table per query.
-    batch = torch.randint(0, b, (n,), generator=gen)
-    v1 = torch.randn(n, generator=gen, dtype=DTYPE)
-    spread = spread_(torch.zeros(b, grid.n_nodes, dtype=DTYPE), corners, v1, batch=batch)
-    assert _dot(interpolate(u, corners, batch=batch), v1) == pytest.approx(_dot(u, spread), rel=1e-12)
-    # Action tables: a query reads and updates only its own action's entry.
-    ua = torch.randn(b, grid.n_nodes, a, generator=gen, dtype=DTYPE)
-    action = torch.randint(0, a, (n,), generator=gen)
-    spread = spread_(torch.zeros(b, grid.n_nodes, a, dtype=DTYPE), corners, v1, batch=batch, action=action)
-    read = interpolate(ua, corners, batch=batch)[torch.arange(n), action]
-    assert _dot(read, v1) == pytest.approx(_dot(ua, spread), rel=1e-12)
-
-
-def test_spread_sums_repeated_indices():
-    grid = UniformGrid(low=(0.0, 0.0), spacing=(1.0, 1.0), size=(3, 3), periodic=(False, False))
-    node = torch.tensor([[1.0, 2.0], [1.0, 2.0], [0.5, 0.0]], dtype=DTYPE)
-    table = spread_(torch.zeros(1, 9, dtype=DTYPE), grid.locate(node), torch.tensor([[2.0, 3.0, 4.0]], dtype=DTYPE))
-    want = torch.zeros(1, 9, dtype=DTYPE)
-    want[0, 1 * 3 + 2] = 5.0  # both queries on node (1, 2) count
-    want[0, 0], want[0, 3] = 2.0, 2.0  # halfway between nodes (0, 0) and (1, 0)
-    torch.testing.assert_close(table, want, atol=1e-12, rtol=0)
-    batch = torch.tensor([0, 0, 1])
-    table = spread_(torch.zeros(2, 9, 2, dtype=DTYPE), grid.locate(node), torch.tensor([1.0, 1.0, 1.0], dtype=DTYPE),
-                    batch=batch, action=torch.tensor([1, 1, 0]))
-    assert table[0, 5, 1] == 2.0 and table[1, 0, 0] == 0.5 and float(table.sum()) == pytest.approx(3.0)
 
 
 def test_single_node_dimension_is_constant():

@@ -118,8 +118,8 @@ def test_qlearning_curriculum_learns_a_longer_track_that_replays():
 
 
 @pytest.mark.parametrize(("key", "value", "message"), [
-    ("steps_per_tile", -1, r"low_level\.steps_per_tile must be >= 0; got -1"),
-    ("window", 0, r"low_level\.window must be >= 1; got 0"),
+    ("steps_per_tile", -1, r"low_level\.steps_per_tile must be an integer >= 0; got -1"),
+    ("window", 0, r"low_level\.window must be a positive integer \(1, 2, \.\.\.\); got 0"),
     ("refresh", 1.5, r"low_level\.refresh must be in \[0, 1\]; got 1.5"),
     ("start_share", -0.1, r"low_level\.start_share must be in \[0, 1\]; got -0.1"),
 ])

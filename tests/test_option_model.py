@@ -9,7 +9,7 @@ import pytest
 import torch
 from test_abstract import _library
 
-from ta_torch.abstract_dp import AbstractDP
+from ta_torch.abstract import AbstractDP
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import (
     ContextModel,
@@ -57,19 +57,21 @@ def test_every_state_entering_a_tile_snaps_into_its_entry_band(tiles):
 def test_dp_with_stored_tables_equals_dp_simulating_and_simulates_nothing(tmp_path):
     library = _library()
     track = make_track("SLSSRSSLLS")
-    plain = AbstractDP(samples_per_cell=2)
-    expected = plain.learn(track, library).completion
-    assert plain.stats["simulated"] > 0
-    settings = plain.model_settings
+    plain = AbstractDP(samples_per_cell=2, precompute=False)
+    simulating = plain.learn(track, library)
+    expected = simulating.policy.completion
+    assert simulating.stats["simulated"] > 0
+    settings = AbstractDP(samples_per_cell=2).model_settings
+    assert settings == plain.outcome_settings and plain.model_settings is None
     model, info = obtain_model(tmp_path, library, settings, track_contexts(track.tiles))
     assert info["built"] == track_contexts(track.tiles) == ["SS", "SL", "SR", "SF", "LS", "LL"] and info["loaded"] == []
-    stored = AbstractDP(samples_per_cell=2)
-    assert torch.equal(stored.learn(track, library, model=model).completion, expected)
+    stored = AbstractDP(samples_per_cell=2).learn(track, library, model=model)
+    assert torch.equal(stored.policy.completion, expected)
     assert stored.stats["simulated"] == 0
     # loaded from disk: the same tables, the same completion values, and the build cost still reported
     again, info2 = obtain_model(tmp_path, library, settings, track_contexts(track.tiles))
     assert info2["loaded"] == info["built"] and info2["built"] == [] and info2["cpu_s"] == pytest.approx(info["cpu_s"])
-    assert torch.equal(AbstractDP(samples_per_cell=2).learn(track, library, model=again).completion, expected)
+    assert torch.equal(AbstractDP(samples_per_cell=2).learn(track, library, model=again).policy.completion, expected)
 
 
 def test_a_model_of_other_settings_is_refused_by_the_learner_and_on_disk(tmp_path):

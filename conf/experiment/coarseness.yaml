@@ -33,9 +33,9 @@ hydra:
     dir: outputs/multirun/coarseness/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
     params:
-      partition: c1,c3,c5,c7   # conf/partition/c{1,3,5,7}.yaml: 1, 18, 100 and 196 goal sets
+      partition: single,c3,paper,c7   # conf/partition/*.yaml: 1, 18, 100 and 196 goal sets
   callbacks:
     report:
-      _target_: ta_torch.report.SweepReport
+      _target_: ta_torch.callbacks.SweepReport
       kind: coarseness
       baseline: []

@@ -33,7 +33,7 @@ hydra:
       track: m1,m2,m3,m4
   callbacks:
     library:             # learn the shared library once, before the jobs start
-      _target_: ta_torch.report.LibraryWarmup
+      _target_: ta_torch.callbacks.LibraryWarmup
     report:
-      _target_: ta_torch.report.SweepReport
+      _target_: ta_torch.callbacks.SweepReport
       kind: tables

@@ -36,7 +36,7 @@ hydra:
         SSSLSSSS,SSSLSSRSSSSRSSLSSS,SSSSSLSLSRSLSLSSSSSL,SSSSSSSSSSSSSLSSSSSSLSSSSSRSSSSSLSSSSSLSSSSSSSSSSSSSSL,SSRSSRSSSLSS,SLSRSLSR,SSLSSLSSSSLSSLSS
   callbacks:
     library:
-      _target_: ta_torch.report.LibraryWarmup
+      _target_: ta_torch.callbacks.LibraryWarmup
     report:
-      _target_: ta_torch.report.SweepReport
+      _target_: ta_torch.callbacks.SweepReport
       kind: transfer

@@ -1,4 +1,4 @@
-# 3x3x2 = 18 goal sets per region (the coarseness experiment; c5 is the paper's partition)
+# 3x3x2 = 18 goal sets per region (the coarseness experiment: single, c3, paper, c7)
 _target_: ta_torch.partition.Partition
 n_u: 3
 n_h: 3

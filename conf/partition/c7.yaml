@@ -1,4 +1,4 @@
-# 7x7x4 = 196 goal sets per region (the coarseness experiment; c5 is the paper's partition)
+# 7x7x4 = 196 goal sets per region (the coarseness experiment: single, c3, paper, c7)
 _target_: ta_torch.partition.Partition
 n_u: 7
 n_h: 7

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ta_torch.learners.base import LowLevelResult, check_rates, no_log
+from ta_torch.errors import UserError, check_positive_int, check_rates
+from ta_torch.learners.base import LowLevelResult, no_log
 from ta_torch.learners.qlearning import q_learning
 from ta_torch.learners.value_iteration import value_iteration
 
 
-class LearnerError(ValueError):
-    pass
+class LearnerError(UserError, ValueError):
+    """A low-level learner setting that cannot run; the message names the key and what is accepted."""
 
 
 @dataclass
@@ -26,12 +27,10 @@ class ValueIteration:
     chunk_nodes: int = 16384
 
     def __post_init__(self):
-        if self.max_sweeps < 1:
-            raise LearnerError(f"low_level.max_sweeps must be >= 1; got {self.max_sweeps}")
+        for key in ("max_sweeps", "chunk_nodes"):
+            check_positive_int(f"low_level.{key}", getattr(self, key), LearnerError)
         if not self.tol > 0:
             raise LearnerError(f"low_level.tol must be > 0; got {self.tol}")
-        if self.chunk_nodes < 1:
-            raise LearnerError(f"low_level.chunk_nodes must be >= 1; got {self.chunk_nodes}")
 
     def describe(self) -> dict:
         return {"name": "value_iteration", **asdict(self)}
@@ -59,10 +58,9 @@ class QLearning:
 
     def __post_init__(self):
         for key in ("n_cars", "n_steps", "rollout_len", "window"):
-            if getattr(self, key) < 1:
-                raise LearnerError(f"low_level.{key} must be >= 1; got {getattr(self, key)}")
-        if self.steps_per_tile < 0:
-            raise LearnerError(f"low_level.steps_per_tile must be >= 0; got {self.steps_per_tile}")
+            check_positive_int(f"low_level.{key}", getattr(self, key), LearnerError)
+        if not isinstance(self.steps_per_tile, int) or isinstance(self.steps_per_tile, bool) or self.steps_per_tile < 0:
+            raise LearnerError(f"low_level.steps_per_tile must be an integer >= 0; got {self.steps_per_tile!r}")
         for key in ("refresh", "start_share"):
             if not 0 <= getattr(self, key) <= 1:
                 raise LearnerError(f"low_level.{key} must be in [0, 1]; got {getattr(self, key)}")

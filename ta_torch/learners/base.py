@@ -48,17 +48,10 @@ def action_costs(q: torch.Tensor, corners: Corners, goal: torch.Tensor | None = 
     return interpolate(q, corners, goal)
 
 
-def greedy(costs: torch.Tensor, speed: torch.Tensor) -> torch.Tensor:
-    """Greedy actions ``(..., N)`` from costs ``(..., N, A)``, never standing still at zero speed."""
-    masked = torch.where(stall_mask(speed), torch.full_like(costs, float("inf")), costs)
+def greedy(costs: torch.Tensor, speed: torch.Tensor, crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
+    """Greedy actions ``(..., N)`` from costs ``(..., N, A)``, never staying stopped at zero speed (``stall_mask``:
+    standing still, and speeding up straight on where ``crash_ahead (N,)`` says that crashes)."""
+    masked = torch.where(stall_mask(speed, crash_ahead), torch.full_like(costs, float("inf")), costs)
     return (masked - ACTION_PREFERENCE.to(costs.dtype)).argmin(-1)
 
 
-
-def check_rates(group: str, obj, error: type[ValueError]) -> None:
-    """Refuse a step size ``alpha`` outside ``(0, 1]`` and exploration rates outside ``[0, 1]``."""
-    if not 0 < obj.alpha <= 1:
-        raise error(f"{group}.alpha must be in (0, 1]; got {obj.alpha}")
-    for key in ("epsilon_start", "epsilon_end"):
-        if not 0 <= getattr(obj, key) <= 1:
-            raise error(f"{group}.{key} must be in [0, 1]; got {getattr(obj, key)}")

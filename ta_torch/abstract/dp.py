@@ -16,12 +16,13 @@ once per library (``option_model.obtain_model``, the app's default), by every tr
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import torch
 
-from ta_torch.abstract import AbstractError, AbstractPolicy, _check_settings
+from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings
 from ta_torch.frames import TrackFrames
+from ta_torch.learners.base import no_log
 from ta_torch.option_model import (
     ContextModel,
     ModelSettings,
@@ -32,7 +33,8 @@ from ta_torch.option_model import (
     tile_context,
 )
 from ta_torch.options import OptionExecutor, OptionLibrary
-from ta_torch.sim import TrackSim
+from ta_torch.policy import AbstractPolicy
+from ta_torch.sim import start_states
 from ta_torch.track import Track
 
 
@@ -65,7 +67,7 @@ class AbstractDP:
     precompute: bool = True
 
     def __post_init__(self):
-        _check_settings(self, ("samples_per_cell", "option_step_limit", "stuck_slack", "snap_cells"))
+        check_settings(self, ("samples_per_cell", "option_step_limit", "stuck_slack", "snap_cells"))
         margin = self.prune_margin
         if margin is not None and not (isinstance(margin, (int, float)) and 0 <= margin < float("inf")):
             raise AbstractError(f"abstract.prune_margin must be null or a finite number of steps >= 0; got {margin!r}")
@@ -73,12 +75,17 @@ class AbstractDP:
             raise AbstractError(f"abstract.precompute must be true or false; got {self.precompute!r}")
 
     def describe(self) -> dict:
-        return {"name": "dp", **{k: v for k, v in self.__dict__.items() if k != "stats"}}
+        return {"name": "dp", **asdict(self)}
 
     @property
-    def model_settings(self) -> ModelSettings:
+    def outcome_settings(self) -> ModelSettings:
         """The settings an option's simulated outcome depends on (they name the stored tables)."""
         return ModelSettings(self.option_step_limit, self.stuck_slack, self.prune_margin, self.snap_cells)
+
+    @property
+    def model_settings(self) -> ModelSettings | None:
+        """The stored option model this learner reads: ``outcome_settings``, or None without ``precompute``."""
+        return self.outcome_settings if self.precompute else None
 
     def _keep(self, cell: torch.Tensor, key: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Indices of distinct keys, at most ``samples_per_cell`` random ones per cell."""
@@ -88,14 +95,14 @@ class AbstractDP:
         rank = torch.arange(len(order)) - torch.searchsorted(cell_sorted, cell_sorted, side="left")
         return order[perm[rank < self.samples_per_cell]]
 
-    def learn(self, track: Track, library: OptionLibrary, log=lambda *a: None,
-              model: dict[str, ContextModel] | None = None) -> AbstractPolicy:
+    def learn(self, track: Track, library: OptionLibrary, model: dict[str, ContextModel] | None = None,
+              log=no_log) -> AbstractResult:
         """Solve the abstract MDP of ``track``; ``model``: outcome tables by context (``option_model``), used and
         extended in place; contexts missing from it are simulated as they are reached."""
         for name, table in (model or {}).items():
-            if table.settings != self.model_settings:
+            if table.settings != self.outcome_settings:
                 raise OptionModelError(f"option model {name} was built with {table.settings}, but abstract has "
-                                       f"{self.model_settings}")
+                                       f"{self.outcome_settings}")
         threads = torch.get_num_threads()
         if self.threads is not None:
             torch.set_num_threads(self.threads)
@@ -104,19 +111,19 @@ class AbstractDP:
         finally:
             torch.set_num_threads(threads)
 
-    def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractPolicy:
+    def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractResult:
         gen = torch.Generator().manual_seed(self.seed)
         frames = TrackFrames(track)
-        executor = OptionExecutor(library, frames)
         n_cells, n_goals, n_tiles = library.partition.n_cells, library.n_goals, track.n_tiles
-        completion = torch.zeros(n_tiles, n_cells, n_goals, dtype=torch.float32)
-        start_state, start_tile = TrackSim(track).start(1)
+        # tiles the forward pass never reaches keep the failure cost, never an optimistic 0 (SPEC section 4)
+        completion = torch.full((n_tiles, n_cells, n_goals), self.failure_cost, dtype=torch.float32)
+        start_state, start_tile = start_states(track, 1)
         local = frames.to_local(start_state, start_tile)
         cell = torch.zeros(1, dtype=torch.long)
         model, read, simulated = [], {}, 0
         for k in range(n_tiles):  # forward: a loop over tiles, batched over samples x options
             name = tile_context(track.tiles, k)
-            ctx = contexts.get(name) or contexts.setdefault(name, ContextModel(name, library, self.model_settings))
+            ctx = contexts.get(name) or contexts.setdefault(name, ContextModel(name, library, self.outcome_settings))
             local, key = snap(local, ctx.grid, self.snap_cells)
             online = ctx.online
             out = ctx.lookup(local, key)
@@ -154,10 +161,7 @@ class AbstractDP:
             worst = torch.where(seen, mean, -float("inf")).amax(0)
             worst = torch.where(seen.any(0), worst, self.failure_cost)
             completion[k] = torch.where(seen, mean, worst[None])
-        self.stats = {"model_tiles": len(model), "model_samples": sum(len(m[0]) for m in model),
-                      "distinct_entries": sum(len(torch.unique(torch.cat(keys))) for keys in read.values()),
-                      "simulated": simulated, "contexts": sorted(read)}
-        return AbstractPolicy(completion, executor)
-
-
-__all__ = ["AbstractDP", "snap", "tile_context"]
+        stats = {"model_tiles": len(model), "model_samples": sum(len(m[0]) for m in model),
+                 "distinct_entries": sum(len(torch.unique(torch.cat(keys))) for keys in read.values()),
+                 "simulated": simulated, "contexts": sorted(read)}
+        return AbstractResult(AbstractPolicy(completion, OptionExecutor(library, frames)), stats)
