@@ -1,10 +1,10 @@
 """Periodic checkpoints of long learning stages, so that a killed run resumes where it stopped.
 
-A checkpoint is a safetensors file (never pickle): the stage's tensors plus a JSON header holding its
-counters and the key of the run that wrote it. It is written atomically every ``every_s`` seconds and
-removed when the stage ends. The file lives under ``checkpoint.dir`` in a folder named by a hash of the
-run's config (minus what does not change results: output paths, logging, figures), so rerunning the same
-command finds it whatever its output directory.
+A checkpoint is a stored file (``ta_torch.store``: safetensors, never pickle, format, dynamics version and
+checksums checked): the stage's tensors plus metadata holding its counters and the key of the run that wrote it.
+It is written atomically every ``every_s`` seconds and removed when the stage ends. It is a file under
+``checkpoint.dir`` named by a hash of what defines the stage's result (minus what does not change results:
+output paths, logging, figures), so rerunning the same command finds it whatever its output directory.
 """
 
 from __future__ import annotations
@@ -14,14 +14,18 @@ import time
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
 
-from ta_torch.io import atomic_write
+from ta_torch import store
+
+FORMAT_VERSION = "2"  # 2: written by ta_torch.store (kind, dynamics version, checksums); 1: before it, unversioned
 
 
-class CheckpointError(ValueError):
-    pass
+class CheckpointError(store.StoreError):
+    """A checkpoint file that cannot be resumed from; the message says why and what to do."""
+
+
+STORE_KIND = store.Kind("checkpoint", FORMAT_VERSION, "checkpoint", "delete it to start the stage afresh",
+                        CheckpointError, legacy_keys=("key", "state"))
 
 
 class Checkpoint:
@@ -45,29 +49,25 @@ class Checkpoint:
     def save(self, tensors: dict[str, torch.Tensor], state: dict) -> None:
         if self.path is None:
             return
-        meta = {"key": self.key, "state": json.dumps(state)}
-        tensors = {k: v.contiguous() for k, v in tensors.items()}
-        atomic_write(self.path, lambda tmp: save_file(tensors, str(tmp), metadata=meta))
+        store.write(self.path, STORE_KIND, tensors, {"key": self.key, "state": json.dumps(state)})
         self._last = time.monotonic()
 
     def load(self) -> tuple[dict[str, torch.Tensor], dict] | None:
-        """The saved tensors and counters, or None when there is no checkpoint (or it is another run's)."""
+        """The saved tensors and counters, or None when there is no checkpoint; raises ``CheckpointError`` for a
+        file that cannot be resumed from (unreadable, of another format or dynamics, or another run's)."""
         if self.path is None or not self.path.exists():
             return None
+        header = store.read_header(self.path, STORE_KIND)
+        if header.metadata.get("key") != self.key:
+            raise STORE_KIND.fail(self.path, "was written by another run configuration")
         try:
-            tensors = load_file(str(self.path))
-            with open(self.path, "rb") as f:
-                n = int.from_bytes(f.read(8), "little")
-                meta = json.loads(f.read(n)).get("__metadata__", {})
-            state = json.loads(meta["state"])
-        except (SafetensorError, OSError, KeyError, ValueError) as err:
-            raise CheckpointError(
-                f"checkpoint {self.path} is unreadable ({err}); delete it to start the stage afresh") from None
-        if meta.get("key") != self.key:
-            raise CheckpointError(f"checkpoint {self.path} was written by another run configuration; delete it")
-        return tensors, state
+            state = json.loads(header.metadata.get("state", ""))
+        except json.JSONDecodeError as err:
+            raise STORE_KIND.fail(self.path, f"is corrupted: its state metadata is not JSON ({err})") from None
+        if not isinstance(state, dict):
+            raise STORE_KIND.fail(self.path, "is corrupted: its state metadata is not a JSON object")
+        return store.read_tensors(header, STORE_KIND), state
 
     def clear(self) -> None:
         if self.path is not None:
             self.path.unlink(missing_ok=True)
-

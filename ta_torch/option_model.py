@@ -17,9 +17,10 @@ edge: ``0 <= x <= v cos h``, ``|y| <= 0.5``, ``|h| < 90 deg`` and ``v > 0``, in 
 A state outside the band is simulated when first met and added to the table in memory. That happens, for
 example, under ``snap_cells > 1``, where double rounding can move a node.
 
-Files: ``<dir>/<context>.safetensors``. The metadata hold the format, the context, the library's
-fingerprint and the settings the outcomes depend on. Files are written atomically. A file that does not
-match the run is refused with a message that names the mismatch; it is never overwritten.
+Files: ``<dir>/<context>.safetensors``, written and checked by ``ta_torch.store`` (format, dynamics version,
+checksums). The metadata also hold the context, the library's fingerprint and the settings the outcomes depend
+on. A file that does not match the run is refused with a message that names the mismatch; it is never
+overwritten.
 """
 
 from __future__ import annotations
@@ -32,26 +33,30 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-from safetensors import SafetensorError, safe_open
-from safetensors.torch import load_file, save_file
 
+from ta_torch import sim, store
 from ta_torch.abstract import run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid
-from ta_torch.io import atomic_write
-from ta_torch.library import defining_metadata
+from ta_torch.library import KEYS, library_metadata, library_tensors
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.sim import TrackSim
 from ta_torch.track import START_X, make_track
 
-FORMAT_VERSION = "3"  # 3: options not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
+# 4: written by ta_torch.store (kind, dynamics version, checksums); 3: options not run from an entry (hopeless,
+# pruned) are stored as skipped; float64 snapping
+FORMAT_VERSION = "4"
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
 
 
-class OptionModelError(ValueError):
+class OptionModelError(store.StoreError):
     """An option-model file that cannot be used for this run; the message says why and what to do."""
+
+
+STORE_KIND = store.Kind("option_model", FORMAT_VERSION, "option model", "delete {parent} to rebuild the option model",
+                        OptionModelError, legacy_keys=("context", "library", "settings"))
 
 
 def tile_context(tiles: str, k: int) -> str:
@@ -245,44 +250,29 @@ class ContextModel:
     # -- files --------------------------------------------------------------------------------------------
 
     def save(self, path: Path, fingerprint: str, stats: dict) -> None:
-        tensors = self.outcomes.export()
-        meta = {"format_version": FORMAT_VERSION, "context": self.context, "library": fingerprint,
+        meta = {"context": self.context, "library": fingerprint,
                 "settings": json.dumps(asdict(self.settings), sort_keys=True), "stats": json.dumps(stats)}
-        atomic_write(Path(path), lambda tmp: save_file(tensors, str(tmp), metadata=meta))
+        store.write(Path(path), STORE_KIND, self.outcomes.export(), meta)
 
     @classmethod
     def load(cls, path: Path, context: str, library: OptionLibrary, fingerprint: str,
              settings: ModelSettings) -> tuple[ContextModel, dict]:
         """Load and validate a table; raises ``OptionModelError`` for a file this run must not use."""
         path = Path(path)
-        expected = {"format_version": FORMAT_VERSION, "context": context, "library": fingerprint,
-                    "settings": json.dumps(asdict(settings), sort_keys=True)}
-        hint = f"delete {path.parent} to rebuild the option model"
-        try:
-            with safe_open(str(path), "pt") as f:
-                meta = f.metadata() or {}
-            tensors = load_file(str(path))
-        except (SafetensorError, OSError, RuntimeError) as err:
-            raise OptionModelError(f"option model {path} is truncated or corrupted ({err}); {hint}") from None
+        expected = {"context": context, "library": fingerprint, "settings": json.dumps(asdict(settings), sort_keys=True)}
+        header = store.read_header(path, STORE_KIND)
+        meta = header.metadata
         for key, want in expected.items():
             if meta.get(key) != want:
                 what = "the option library it was built from" if key == "library" else key
-                raise OptionModelError(f"option model {path} does not match this run: {what} is {meta.get(key)!r} "
-                                       f"in the file but {want!r} in the run; {hint}")
-        model = cls(context, library, settings)
-        keys = tensors.get("keys")
-        n, g = (len(keys) if keys is not None else 0), library.n_goals
+                raise STORE_KIND.fail(path, f"does not match this run: {what} is {meta.get(key)!r} in the file but "
+                                            f"{want!r} in the run")
+        keys = header.tensors.get("keys")
+        n, g = (keys.shape[0] if keys is not None and len(keys.shape) == 1 else 0), library.n_goals
         shapes = {"keys": ((n,), torch.long), "finished": ((n, g), torch.bool), "failed": ((n, g), torch.bool),
-                  "skipped": ((n, g), torch.bool),
-                  "cell": ((n, g), torch.long), "end": ((n, g, 4), torch.float64)}
-        for name, (shape, dtype) in shapes.items():
-            t = tensors.get(name)
-            if t is None or tuple(t.shape) != shape or t.dtype != dtype:
-                got = None if t is None else (tuple(t.shape), str(t.dtype))
-                raise OptionModelError(f"option model {path}: tensor {name} should be {dtype} {shape}, got {got}; "
-                                       f"{hint}")
-        if not bool(torch.isfinite(tensors["end"]).all()):
-            raise OptionModelError(f"option model {path}: tensor end holds NaN or infinite values; {hint}")
+                  "skipped": ((n, g), torch.bool), "cell": ((n, g), torch.long), "end": ((n, g, 4), torch.float64)}
+        tensors = store.read_tensors(header, STORE_KIND, shapes, finite=("end",))
+        model = cls(context, library, settings)
         model.outcomes.append(tensors["keys"], {c: tensors[c] for c in cls.COLUMNS})
         try:
             stats = json.loads(meta.get("stats", "{}"))
@@ -296,20 +286,28 @@ def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
     return ~out["finished"] & ~out["failed"] & ~out["skipped"]
 
 
-def library_fingerprint(library: OptionLibrary) -> str:
-    """A digest of what defines a library *and* of this learned instance (its stats hold its learning times), so
-    that a model built from an earlier library of the same name is never used with a re-learned one."""
-    meta = defining_metadata(library.spacing, library.partition, library.pseudo, library.learner)
-    meta["stats"] = json.dumps(library.stats, sort_keys=True)
-    return hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()[:16]
+def library_fingerprint(library: OptionLibrary | store.Header) -> str:
+    """A digest of what defines a library *and* of this learned instance (its stats, which hold its learning times,
+    and its tensors' checksums), so that a model built from an earlier library of the same name is never used with
+    a re-learned one. From a library in memory or from a library file's header alone (no tensor is read)."""
+    if isinstance(library, store.Header):
+        meta, sums = library.metadata, library.checksums
+    else:
+        meta, sums = library_metadata(library), store.checksums(library_tensors(library), cached=True)
+    try:
+        stats = json.dumps(json.loads(meta.get("stats", "{}")), sort_keys=True)
+    except json.JSONDecodeError:
+        stats = meta.get("stats")
+    identity = {**{key: meta.get(key) for key in KEYS}, "stats": stats, "checksums": sums}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSettings) -> Path:
-    """Where a library's option model lives: beside the library file, named by the library's fingerprint and the
-    settings and the table format (a re-learned library, other settings or a new format get a directory of
-    their own)."""
+    """Where a library's option model lives: beside the library file, named by the library's fingerprint, the
+    settings, the table format and the dynamics version (a re-learned library, other settings, a new format or a
+    changed simulator get a directory of their own)."""
     library_path = Path(library_path)
-    key = f"{FORMAT_VERSION}:{library_fingerprint(library)}:{settings.digest()}"
+    key = f"{FORMAT_VERSION}:{sim.DYNAMICS_VERSION}:{library_fingerprint(library)}:{settings.digest()}"
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return library_path.parent / f"{library_path.stem}.model-{digest}"
 

@@ -8,11 +8,14 @@ Glossary:
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from typing import NamedTuple
 
 import torch
 
+from ta_torch import track as _track
 from ta_torch.track import Track, exit_frame, exit_margin, tile_margin
 
 # The dynamics constants, in one place.
@@ -26,6 +29,24 @@ DYNAMICS = {
     "heading_step_deg": 10.0, "speed_step": SPEED_STEP, "max_speed": MAX_SPEED, "n_actions": N_ACTIONS,
     "half_width": 0.5, "turn_radii": [1.0, 2.0],
 }
+DYNAMICS_REVISION = 1  # bump by hand when the step's rules change but no constant below does
+
+
+def dynamics_version(definition: dict) -> str:
+    """A short digest (12 hex digits) of a JSON of everything the dynamics depend on."""
+    return hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# Everything a stored table depends on through the simulator: the constants above, the lattices, the track
+# geometry and its tolerance, the start pose. Every stored file is keyed by its digest (``ta_torch.store``).
+DYNAMICS_DEFINITION = {
+    "revision": DYNAMICS_REVISION, "dynamics": DYNAMICS,
+    "heading_lattice": [HEADING_STEP, N_HEADINGS], "speed_lattice": [SPEED_STEP, N_SPEEDS, MAX_SPEED],
+    "eps": _track.EPS, "start_x": _track.START_X, "half_width": _track.HALF_WIDTH,
+    "turn_centre_y": _track.TURN_CENTRE_Y, "turn_radii": [_track.TURN_R_IN, _track.TURN_R_OUT],
+    "exit_offset": _track.EXIT_OFFSET,
+}
+DYNAMICS_VERSION = dynamics_version(DYNAMICS_DEFINITION)
 
 
 def action_deltas(action: torch.Tensor, dtype: torch.dtype = torch.float64) -> tuple[torch.Tensor, torch.Tensor]:

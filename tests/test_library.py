@@ -22,11 +22,13 @@ from safetensors import safe_open
 
 import ta_torch.io
 import ta_torch.library
+import ta_torch.store
 from ta_torch.domain import GridSpacing
 from ta_torch.io import atomic_write, atomic_write_text
 from ta_torch.library import KEYS, LibraryError, library_name, load_library, read_metadata, save_library
 from ta_torch.options import OptionLibrary, OptionSet
 from ta_torch.partition import Partition, PseudoReward
+from ta_torch.sim import DYNAMICS_VERSION
 
 SPACING = GridSpacing(dx=0.25, dy=0.25)
 PARTITION = Partition(2, 1, 1)
@@ -59,7 +61,10 @@ def saved(tmp_path) -> tuple[OptionLibrary, Path]:
 
 
 def rewrite(path: Path, tensors: dict | None = None, **metadata) -> None:
-    """Re-save a library file with some tensors and metadata entries replaced (``None`` deletes an entry)."""
+    """Re-save a library file with some tensors and metadata entries replaced (``None`` deletes an entry).
+
+    The checksums are those of the new tensors (a file a faulty writer made, not one damaged on disk: that is
+    ``tests/test_store.py``'s byte flip), unless ``checksums`` is given."""
     with safe_open(str(path), "pt") as f:
         meta = dict(f.metadata())
         old = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (a safe_open handle is not a dict)
@@ -73,6 +78,8 @@ def rewrite(path: Path, tensors: dict | None = None, **metadata) -> None:
             old.pop(key)
         else:
             old[key] = value
+    if "checksums" not in metadata:
+        meta["checksums"] = json.dumps(ta_torch.store.checksums(old), sort_keys=True)
     safetensors.torch.save_file(old, str(path), metadata=meta)
 
 
@@ -208,23 +215,23 @@ def test_other_run_settings_are_refused(saved, key, run):
 @pytest.mark.parametrize(
     ("key", "value", "match"),
     [
-        ("format_version", "2", (r"format_version is 2 in the file but 1 in the run; it was written by another "
+        ("format_version", "3", (r"format_version is 3 in the file but 2 in the run; it was written by another "
                                  r"version of ta_torch; re-learn it")),
-        ("format_version", "0", r"format_version is 0 in the file"),
-        ("dynamics", "__max_speed__", r"dynamics is .*\"max_speed\": 0\.5.* in the file but .*\"max_speed\": 0\.4"),
+        ("format_version", "1", r"format_version is 1 in the file"),
+        ("dynamics", "0123456789ab", (rf"dynamics is 0123456789ab in the file but {DYNAMICS_VERSION} in the run; it was "
+                                      r"made with other simulator dynamics; re-learn it")),
         ("partition", json.dumps({"n_h": 1, "n_u": 5, "n_v": 1}), r"partition is .*\"n_u\": 5"),
         ("spacing", "__dx__", r"spacing is .*\"dx\": 0\.05.* in the file but .*\"dx\": 0\.25"),
         ("pseudo_reward", "__mode__", r"pseudo_reward is .*\"mode\": \"constant\""),
         ("learner", json.dumps({"name": "qlearning"}), r"learner is .*qlearning.* in the file"),
     ],
-    ids=["format 2", "format 0", "dynamics", "partition", "spacing", "pseudo_reward", "learner"],
+    ids=["format 3", "format 1", "dynamics", "partition", "spacing", "pseudo_reward", "learner"],
 )
 def test_other_file_metadata_is_refused(saved, key, value, match):
     """The file's header says another format, dynamics or setting (rewritten in place, tensors untouched)."""
     _, path = saved
     meta = read_metadata(path)
     edits = {
-        "__max_speed__": ("dynamics", "max_speed", 0.5),
         "__dx__": ("spacing", "dx", 0.05),
         "__mode__": ("pseudo_reward", "mode", "constant"),
     }
@@ -350,7 +357,7 @@ def test_interrupted_library_write_keeps_the_previous_file(saved, monkeypatch, e
         written.append(filename)
         raise error
 
-    monkeypatch.setattr(ta_torch.library, "save_file", save_half_then_fail)
+    monkeypatch.setattr(ta_torch.store, "save_file", save_half_then_fail)
     with pytest.raises(type(error)):
         save_library(make_library(seed=1), path)
     assert written and Path(written[0]).parent == path.parent  # it did write a temporary file beside the target
@@ -364,7 +371,7 @@ def test_failed_first_library_write_leaves_nothing(tmp_path, monkeypatch):
         Path(filename).write_bytes(b"partial")
         raise Interrupted("killed")
 
-    monkeypatch.setattr(ta_torch.library, "save_file", fail)
+    monkeypatch.setattr(ta_torch.store, "save_file", fail)
     path = tmp_path / "libs" / "lib.safetensors"
     with pytest.raises(Interrupted):
         save_library(make_library(), path)
