@@ -22,6 +22,7 @@ from omegaconf.errors import InterpolationResolutionError
 import ta_torch.config  # noqa: F401 - registers the configs' resolver
 from ta_torch import progress
 from ta_torch.abstract.base import AbstractLearner
+from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.errors import ConfigError, UserError, check_positive_int
@@ -33,6 +34,7 @@ from ta_torch.option_model import model_dir, obtain_model, track_contexts
 from ta_torch.options import learn_library
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import HRLController
+from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.tb import Board
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
@@ -120,6 +122,7 @@ def _checkpoint(cfg: DictConfig, name: str, key: dict) -> Checkpoint:
     """The checkpoint of a stage: a file named by a hash of what defines its result (see ``checkpoint.py``)."""
     if not OmegaConf.select(cfg, "checkpoint.enabled", default=False):
         return Checkpoint(None)
+    key = {**key, "store": [CHECKPOINT_FORMAT, DYNAMICS_VERSION]}  # a new format or simulator: a new file name
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return Checkpoint(Path(cfg.checkpoint.dir) / f"{name}-{digest}.safetensors", float(cfg.checkpoint.every_s),
                       digest)

@@ -8,12 +8,27 @@ Glossary:
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from typing import NamedTuple
 
 import torch
 
-from ta_torch.track import TileTable, Track, exit_frame, exit_margin, tile_margin
+from ta_torch.track import (
+    EPS,
+    EXIT_OFFSET,
+    HALF_WIDTH,
+    START_X,
+    TURN_CENTRE_Y,
+    TURN_R_IN,
+    TURN_R_OUT,
+    TileTable,
+    Track,
+    exit_frame,
+    exit_margin,
+    tile_margin,
+)
 
 # The dynamics constants, in one place.
 HEADING_STEP = math.radians(10.0)  # rad per heading change
@@ -27,6 +42,23 @@ DYNAMICS = {
     "heading_step_deg": 10.0, "speed_step": SPEED_STEP, "max_speed": MAX_SPEED, "n_actions": N_ACTIONS,
     "half_width": 0.5, "turn_radii": [1.0, 2.0],
 }
+DYNAMICS_REVISION = 1  # bump by hand when the step's rules change but no constant below does
+
+
+def dynamics_version(definition: dict) -> str:
+    """A short digest (12 hex digits) of a JSON of everything the dynamics depend on."""
+    return hashlib.sha256(json.dumps(definition, sort_keys=True).encode()).hexdigest()[:12]
+
+
+# Everything a stored table depends on through the simulator: the constants above, the lattices, the track
+# geometry and its tolerance, the start pose. Every stored file is keyed by its digest (``ta_torch.store``).
+DYNAMICS_DEFINITION = {
+    "revision": DYNAMICS_REVISION, "dynamics": DYNAMICS,
+    "heading_lattice": [HEADING_STEP, N_HEADINGS], "speed_lattice": [SPEED_STEP, N_SPEEDS, MAX_SPEED],
+    "eps": EPS, "start_x": START_X, "half_width": HALF_WIDTH, "turn_centre_y": TURN_CENTRE_Y,
+    "turn_radii": [TURN_R_IN, TURN_R_OUT], "exit_offset": EXIT_OFFSET,
+}
+DYNAMICS_VERSION = dynamics_version(DYNAMICS_DEFINITION)
 
 
 def action_deltas(action: torch.Tensor, dtype: torch.dtype = torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
