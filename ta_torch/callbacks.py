@@ -60,7 +60,8 @@ class SweepReport(Callback):
 
 class LibraryWarmup(Callback):
     """Before the jobs start, learn (or load) the option library they will all share, and the option model of every
-    tile context that their abstract learner reads, so that parallel jobs load them instead of each building them. Skipped when the
+    tile context that their abstract learner reads, so that parallel jobs load them instead of each building them.
+    Skipped when the
     sweep varies a key that defines the library (then each job needs its own), when the HRL stage is off, or when
     ``library.reuse`` is false; the option model alone is skipped when the sweep varies ``abstract.*``."""
 

@@ -101,7 +101,7 @@ def plan(cfg: DictConfig) -> Plan:
         meta = defining_metadata(spacing, partition, pseudo, low_level.describe())
         library_path = Path(cfg.library.path) if cfg.library.path else Path(cfg.library.dir) / library_name(meta)
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
-                 learner=low_level, abstract=abstract)
+                 learner=low_level, abstract=abstract, hrl_track=track)
     return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
 
 

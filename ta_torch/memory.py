@@ -136,26 +136,39 @@ def library_parts(spacing: GridSpacing, partition: Partition, learner=None) -> l
     return [Part(f"option sets ({g} goals)", stored, fix)] + _learner_parts(learner, g, m, m, true_values=True)
 
 
-def abstract_parts(spacing: GridSpacing, partition: Partition, abstract) -> list[Part]:
-    """The abstract stage's cars, or the DP's option model (the library it reads is counted in the library stage)."""
+def abstract_parts(spacing: GridSpacing, partition: Partition, abstract, track: Track | None = None) -> list[Part]:
+    """The abstract stage's cars, or the DP's option model (the library it reads is counted in the library stage).
+
+    The DP keeps, for every distinct model entry it reads, a ``(G, G)`` table of onward values (every option's true
+    cost from each outcome). Their number is bounded by the samples the track's tiles keep (``samples_per_cell``
+    per goal cell) and by the 8 contexts' entry bands; ``track=None`` takes the bands' bound alone.
+    """
     n_cars = getattr(abstract, "n_cars", None)
-    if n_cars is None:
-        if not getattr(abstract, "precompute", False):
-            return []
-        # 8 context tables of (entry, option) outcomes (two flags, a cell, a float64 end state), bounded by the
-        # straight grid's nodes over all headings (a generous bound of the entry band); and one build batch
-        g = partition.n_cells
-        grid = spacing.tile_grid(False)
-        band = grid.size[1] * grid.size[2] * grid.size[3] * round(0.4 / spacing.dx + 1) // 2
-        tables = 8 * band * g * (2 + 8 + 32)
-        batch = cars_bytes(300_000 // g * g, 1, 0)
-        return [Part("option model tables", tables, GRID_FIX), Part("option model build batch", batch, GRID_FIX)]
-    per_car = cars_bytes(n_cars, partition.n_cells, ABSTRACT_CAR_GOAL_BYTES)
-    return [Part(f"{n_cars} cars", per_car, "fewer cars (abstract.n_cars)")]
+    if n_cars is not None:
+        per_car = cars_bytes(n_cars, partition.n_cells, ABSTRACT_CAR_GOAL_BYTES)
+        return [Part(f"{n_cars} cars", per_car, "fewer cars (abstract.n_cars)")]
+    g = partition.n_cells
+    grid = spacing.tile_grid(False)
+    # a generous bound of an entry band: the straight grid's nodes within 0.4 m (plus snapping) of the edge
+    band = grid.size[1] * grid.size[2] * grid.size[3] * round(0.4 / spacing.dx + 1) // 2
+    entries = 8 * band
+    samples = getattr(abstract, "samples_per_cell", None)
+    if track is not None and samples is not None:
+        entries = min(entries, track.n_tiles * samples * g)
+    fix = "fewer goal sets (partition.n_u, n_h, n_v) or fewer samples (abstract.samples_per_cell)"
+    parts = [Part("onward values of the model entries (G x G each)", entries * g * g * FLOAT, fix)]
+    outcome = 2 + 8 + 32  # per (entry, option): two flags, a cell, a float64 end state
+    if getattr(abstract, "precompute", False):
+        # 8 context tables of (entry, option) outcomes over their whole entry bands, and one build batch
+        parts += [Part("option model tables", 8 * band * g * outcome, GRID_FIX),
+                  Part("option model build batch", cars_bytes(300_000 // g * g, 1, 0), GRID_FIX)]
+    else:
+        parts.append(Part("outcome tables of the entries reached", entries * g * outcome, fix))
+    return parts
 
 
 def check_memory(track: Track | None, spacing: GridSpacing, partition: Partition | None,
-                 available: int | None = None, learner=None, abstract=None) -> dict:
+                 available: int | None = None, learner=None, abstract=None, hrl_track: Track | None = None) -> dict:
     """Raise ``MemoryBudgetError`` when a stage switched on would not fit in available memory.
 
     Args:
@@ -165,7 +178,8 @@ def check_memory(track: Track | None, spacing: GridSpacing, partition: Partition
         available: bytes available; None reads ``MemAvailable`` (and checks nothing where it cannot be read).
         learner: the low-level learner (its ``n_cars`` or ``chunk_nodes`` are counted); None assumes value
             iteration with the default chunks.
-        abstract: the abstract learner (its ``n_cars`` are counted), or None.
+        abstract: the abstract learner (its ``n_cars``, or the DP's option model and onward values), or None.
+        hrl_track: the track of the hierarchical stage (bounds the DP's model entries), or None.
     Returns:
         ``{stage: bytes}`` of the stages switched on.
     """
@@ -176,7 +190,7 @@ def check_memory(track: Track | None, spacing: GridSpacing, partition: Partition
     if partition is not None:
         stages["library"] = library_parts(spacing, partition, learner)
         if abstract is not None:
-            stages["abstract"] = abstract_parts(spacing, partition, abstract)
+            stages["abstract"] = abstract_parts(spacing, partition, abstract, hrl_track)
     need = {stage: sum(p.bytes for p in parts) for stage, parts in stages.items()}
     if available is None:
         return need

@@ -255,7 +255,8 @@ class ContextModel:
              settings: ModelSettings) -> tuple[ContextModel, dict]:
         """Load and validate a table; raises ``OptionModelError`` for a file this run must not use."""
         path = Path(path)
-        expected = {"context": context, "library": fingerprint, "settings": json.dumps(asdict(settings), sort_keys=True)}
+        expected = {"context": context, "library": fingerprint,
+                    "settings": json.dumps(asdict(settings), sort_keys=True)}
         header = store.read_header(path, STORE_KIND)
         meta = header.metadata
         for key, want in expected.items():

@@ -37,7 +37,8 @@ class Partition:
         n_speeds = round(MAX_SPEED / SPEED_STEP)
         if self.n_v > n_speeds:
             raise PartitionError(
-                f"partition.n_v={self.n_v} exceeds the {n_speeds} velocities a terminating car can have; use 1..{n_speeds}"
+                f"partition.n_v={self.n_v} exceeds the {n_speeds} velocities a terminating car can have; "
+                f"use 1..{n_speeds}"
             )
 
     @property

@@ -194,7 +194,8 @@ def tables_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
         paper = PAPER_HRL.get(job.track) if job.tiles in _TRACK_NAMES else None
         t2_rows.append([
             _plain(job.track), _steps(hrl), _seconds(hrl["cpu_s"]), _seconds(lib.get("cpu_s")),
-            _seconds(_model_cpu(hrl)), _plain(lib.get("loaded")), _percent(baselines.regret(job)), _times(baselines.speedup(job)),
+            _seconds(_model_cpu(hrl)), _plain(lib.get("loaded")), _percent(baselines.regret(job)),
+            _times(baselines.speedup(job)),
             _plain(paper[0] if paper else None), _seconds(paper[1] if paper else None),
             _percent(paper[2] if paper else None), _times(paper[3] if paper else None),
         ])

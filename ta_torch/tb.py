@@ -73,7 +73,9 @@ class Board:
         for stage in ("flat", "hrl"):
             if stage in results:
                 r = results[stage]
-                metrics[f"final/{stage}_steps"] = float(r["steps"]) if r["steps"] is not None else -1.0
+                metrics[f"final/{stage}_finished"] = float(bool(r["finished"]))
+                if r["finished"]:  # a failed lap is never a number of steps (SPEC section 6)
+                    metrics[f"final/{stage}_steps"] = float(r["steps"])
                 metrics[f"final/{stage}_cpu_s"] = float(r["cpu_s"])
         for key in ("regret", "speedup"):
             if results.get(key) is not None:

@@ -30,6 +30,8 @@ def case(overrides, error, match, marks=()):
     return pytest.param(overrides, error, match, id=" ".join(overrides), marks=marks)
 
 
+POSITIVE = r"must be a positive integer \(1, 2, \.\.\.\); got"
+
 BAD_CONFIGS = [
     # tracks
     case("track.tiles=SSXS", ValueError,
@@ -55,17 +57,18 @@ BAD_CONFIGS = [
     case("grid.dx=0.07", ValueError, r"grid\.dx=0\.07 must divide 0\.5 m .*\(e\.g\. 0\.05, 0\.1, 0\.25\)"),
     # learners
     case("low_level._target_=ta_torch.learners.Nope", ValueError,
-         r"low_level\._target_='ta_torch\.learners\.Nope' cannot be imported.*choose one of value_iteration, qlearning"),
+         r"low_level\._target_='ta_torch\.learners\.Nope' cannot be imported"
+         r".*choose one of value_iteration, qlearning"),
     case("abstract._target_=ta_torch.abstract.Nope", ValueError,
          r"abstract\._target_='ta_torch\.abstract\.Nope' cannot be imported.*choose one of qlearning"),
     case(["low_level=qlearning", "low_level.alpha=0"], ValueError, r"low_level\.alpha must be in \(0, 1\]; got 0"),
     # step limits
     case("eval.max_steps=0", ValueError, r"eval\.max_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
-    case("low_level.max_sweeps=0", ValueError, r"low_level\.max_sweeps must be a positive integer \(1, 2, \.\.\.\); got 0"),
-    case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
-    case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit must be a positive integer \(1, 2, \.\.\.\); got 0"),
+    case("low_level.max_sweeps=0", ValueError, r"low_level\.max_sweeps " + POSITIVE + " 0"),
+    case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps " + POSITIVE + " 0"),
+    case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit " + POSITIVE + " 0"),
     case("abstract.precompute=maybe", ValueError, r"abstract\.precompute must be true or false; got 'maybe'"),
-    case(["abstract=qlearning", "abstract.n_steps=0"], ValueError, r"abstract\.n_steps must be a positive integer \(1, 2, \.\.\.\); got 0"),
+    case(["abstract=qlearning", "abstract.n_steps=0"], ValueError, r"abstract\.n_steps " + POSITIVE + " 0"),
     # memory
     case(["low_level=qlearning", "low_level.n_cars=10000000000"], MemoryBudgetError,
          r"the flat stage needs about [\d.]+ GiB .*10000000000 cars [\d.]+ GiB.* GiB is available; "

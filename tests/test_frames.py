@@ -5,12 +5,15 @@ from __future__ import annotations
 import math
 
 import torch
+from libraries import random_library
 
-from ta_torch.domain import GridSpacing
+from ta_torch.domain import TrackDomain
+from ta_torch.evaluate import FlatController
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet
-from ta_torch.partition import Partition, PseudoReward
-from ta_torch.sim import HEADING_STEP, TrackSim
+from ta_torch.learners.base import greedy
+from ta_torch.options import OptionExecutor, OptionLibrary
+from ta_torch.partition import Partition
+from ta_torch.sim import HEADING_STEP, STRAIGHT_ON, TrackSim
 from ta_torch.track import make_track
 
 
@@ -45,17 +48,6 @@ def test_right_turn_entry_frame_is_mirrored():
     assert torch.allclose(local, torch.tensor([[0.1, 0.3, math.radians(20), 0.2]], dtype=torch.float64))
 
 
-def _random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
-    spacing = GridSpacing(dx=0.25, dy=0.25)
-    g = torch.Generator().manual_seed(seed)
-    sets = {}
-    for kind in ("S", "L"):
-        grid = spacing.tile_grid(kind == "L")
-        q = torch.rand(partition.n_cells, grid.n_nodes, 9, generator=g)
-        sets[kind] = OptionSet(kind, q, torch.rand(partition.n_cells, grid.n_nodes, generator=g), grid)
-    return OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
-
-
 def _drive(tiles: str, library: OptionLibrary, goal: int, steps: int):
     track = make_track(tiles)
     sim = TrackSim(track)
@@ -74,7 +66,7 @@ def _drive(tiles: str, library: OptionLibrary, goal: int, steps: int):
 
 
 def test_right_turn_with_mirrored_left_policy_follows_the_mirrored_path():
-    library = _random_library(Partition(2, 3, 1))
+    library = random_library(Partition(2, 3, 1))
     for goal in range(library.n_goals):
         left, left_actions = _drive("L", library, goal, 60)
         right, right_actions = _drive("R", library, goal, 60)
@@ -108,3 +100,25 @@ def test_partition_blocks_cover_the_termination_set():
     h = torch.tensor([-80, -50, -20, 0, 20, 50, 80], dtype=torch.float64) * math.pi / 180
     assert partition.blocks(partition.cell(torch.zeros(7), h, torch.full((7,), 0.1)))[:, 1].tolist() == [
         0, 1, 1, 2, 3, 3, 4]
+
+
+def test_a_stopped_car_never_speeds_up_straight_into_a_wall():
+    """A stopped car facing a wall that speeds up straight on crashes back into the same state (a self-loop): the
+    flat policy and every option exclude it the way they exclude standing still (action ties would otherwise pick
+    it: the tie-break prefers speeding up straight on)."""
+    track = make_track("SSS")
+    sim = TrackSim(track)
+    state = torch.tensor([[0.5, 0.45, math.pi / 2, 0.0], [0.5, 0.0, 0.0, 0.0]], dtype=torch.float64)
+    tile = torch.zeros(2, dtype=torch.long)
+    assert sim.crash_ahead(state, tile).tolist() == [True, False]
+    assert sim.crash_ahead(state + torch.tensor([0.0, 0.0, 0.0, 0.1], dtype=torch.float64), tile) is None
+    assert greedy(torch.zeros(2, 9), state[:, 3]).tolist() == [STRAIGHT_ON, STRAIGHT_ON]  # without the check
+    assert greedy(torch.zeros(2, 9), state[:, 3], sim.crash_ahead(state, tile)).tolist() == [2, STRAIGHT_ON]
+    library = random_library(Partition(1, 1, 1))
+    for opts in library.sets.values():
+        opts.q.zero_()  # every action ties
+    executor = OptionExecutor(library, TrackFrames(track))
+    assert executor.act(state, tile, torch.zeros(2, dtype=torch.long)).tolist() == [2, STRAIGHT_ON]
+    domain = TrackDomain(track, library.spacing)
+    flat = FlatController(domain, torch.zeros(1, domain.n_nodes, 9))
+    assert flat.act(state, tile).tolist() == [2, STRAIGHT_ON]

@@ -10,8 +10,7 @@ from ta_torch.domain import ACTIONS, GridSpacing, OptionDomain, TrackDomain, sta
 from ta_torch.evaluate import FlatController, drive
 from ta_torch.grid import interpolate
 from ta_torch.learners import QLearning, ValueIteration
-from ta_torch.learners.base import DEFAULT_CAP
-from ta_torch.learners.qlearning import _node_stall as node_stall_mask
+from ta_torch.learners.base import DEFAULT_CAP, node_stall_mask
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.track import make_track
 
@@ -21,7 +20,7 @@ COARSE = GridSpacing(dx=0.125, dy=0.125)
 def _bellman_residual(domain, q: torch.Tensor) -> float:
     """max |Q(n, a) - (1 + V(landing))| over live nodes, with V = min over allowed actions of Q."""
     worst = 0.0
-    v = q.masked_fill(_node_stall(domain), float("inf")).amin(-1)  # (G, M)
+    v = q.masked_fill(node_stall_mask(domain), float("inf")).amin(-1)  # (G, M)
     v_ext = torch.cat([v, domain.terminal_cost.t()], 1)  # (G, M + T)
     for block in domain.blocks():
         n = len(block.nodes)
@@ -31,10 +30,6 @@ def _bellman_residual(domain, q: torch.Tensor) -> float:
         ok = (target < DEFAULT_CAP / 2) & ~stall_mask(block.state[:, 3]).reshape(1, -1)
         worst = max(worst, float((got - target).abs()[ok].max()))
     return worst
-
-
-def _node_stall(domain) -> torch.Tensor:
-    return node_stall_mask(domain, domain.n_nodes)
 
 
 def test_value_iteration_flat_is_bellman_consistent_and_its_lap_replays():
@@ -58,7 +53,7 @@ def test_value_iteration_option_true_cost_ignores_pseudo_reward():
     result = ValueIteration(tol=1e-4).learn(domain, true_values=True)
     assert _bellman_residual(domain, result.q) < 1e-2
     live = domain.live
-    v = result.q[:, live].masked_fill(_node_stall(domain)[:, live], float("inf")).amin(-1)
+    v = result.q[:, live].masked_fill(node_stall_mask(domain)[:, live], float("inf")).amin(-1)
     # true cost <= policy cost, and they agree where the goal's cell is reached (no pseudo-cost paid)
     assert bool((result.v_true[:, live] <= v + 1e-3).all())
     assert float((v - result.v_true[:, live]).abs().min()) < 1e-3

@@ -170,8 +170,10 @@ def test_corrupted_tensor_offsets_are_refused(saved):
         pytest.param(b"this is not a library at all\n" * 40, r"truncated or not a safetensors file", id="text"),
         pytest.param(b"\x02\x00\x00\x00\x00\x00\x00\x00{}", r"has no ta_torch metadata; it was not written by ta_torch",
                      id="empty header"),
-        pytest.param(b"\x04\x00\x00\x00\x00\x00\x00\x00null", r"not a safetensors file|no ta_torch metadata", id="header null"),
-        pytest.param(b"\x05\x00\x00\x00\x00\x00\x00\x00[1,2]", r"not a safetensors file|no ta_torch metadata", id="header list"),
+        pytest.param(b"\x04\x00\x00\x00\x00\x00\x00\x00null", r"not a safetensors file|no ta_torch metadata",
+                     id="header null"),
+        pytest.param(b"\x05\x00\x00\x00\x00\x00\x00\x00[1,2]", r"not a safetensors file|no ta_torch metadata",
+                     id="header list"),
     ],
 )
 def test_garbage_file_is_refused(tmp_path, content, match):
@@ -218,8 +220,8 @@ def test_other_run_settings_are_refused(saved, key, run):
         ("format_version", "3", (r"format_version is 3 in the file but 2 in the run; it was written by another "
                                  r"version of ta_torch; re-learn it")),
         ("format_version", "1", r"format_version is 1 in the file"),
-        ("dynamics", "0123456789ab", (rf"dynamics is 0123456789ab in the file but {DYNAMICS_VERSION} in the run; it was "
-                                      r"made with other simulator dynamics; re-learn it")),
+        ("dynamics", "0123456789ab", (rf"dynamics is 0123456789ab in the file but {DYNAMICS_VERSION} in the run; "
+                                      r"it was made with other simulator dynamics; re-learn it")),
         ("partition", json.dumps({"n_h": 1, "n_u": 5, "n_v": 1}), r"partition is .*\"n_u\": 5"),
         ("spacing", "__dx__", r"spacing is .*\"dx\": 0\.05.* in the file but .*\"dx\": 0\.25"),
         ("pseudo_reward", "__mode__", r"pseudo_reward is .*\"mode\": \"constant\""),

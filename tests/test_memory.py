@@ -89,3 +89,20 @@ def test_too_little_memory_names_the_estimate_and_the_setting(stage, args, avail
 def test_ten_billion_cars_are_terabytes_not_a_crash():
     with pytest.raises(MemoryBudgetError, match=r"needs about \d{4,}\.\d GiB"):
         check_memory(tiny(), GridSpacing(dx=0.25, dy=0.25), None, available=24 * GiB, learner=QLearning(n_cars=10**10))
+
+
+def test_the_dp_estimate_counts_its_onward_values_per_model_entry():
+    """The DP keeps a (G, G) table of onward values per distinct model entry: the estimate grows with G squared and
+    with the track (its tiles bound the entries), and a budget below it refuses the stage."""
+    from ta_torch.abstract import AbstractDP
+    from ta_torch.memory import abstract_parts
+
+    def onward(partition, track):
+        parts = abstract_parts(SPEC_GRID, partition, AbstractDP(), track)
+        return next(p.bytes for p in parts if p.what.startswith("onward values"))
+
+    assert onward(PAPER, m4()) == 54 * 3 * 100 * 100 * 100 * 4  # (tiles x samples x G entries) x G x G float32
+    assert onward(Partition(7, 7, 4), m4()) > 3 * onward(PAPER, m4())
+    assert onward(PAPER, tiny()) < onward(PAPER, m4())
+    with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*onward values"):
+        check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=5.5 * GiB, abstract=AbstractDP(), hrl_track=m4())

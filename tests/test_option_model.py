@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from test_abstract import _library
+from libraries import small_library
 
 from ta_torch.abstract import AbstractDP
 from ta_torch.frames import TrackFrames
@@ -30,7 +30,7 @@ from ta_torch.track import make_track
 @pytest.mark.parametrize("tiles", ["SS", "SL", "LS", "LR"])
 def test_every_state_entering_a_tile_snaps_into_its_entry_band(tiles):
     """Random cars in tile 0 take random actions; every one that enters tile 1 lands on a band node."""
-    library = _library()
+    library = small_library()
     track = make_track(tiles, closed=False)
     sim, frames = TrackSim(track), TrackFrames(track)
     gen = torch.Generator().manual_seed(3)
@@ -55,7 +55,7 @@ def test_every_state_entering_a_tile_snaps_into_its_entry_band(tiles):
 
 
 def test_dp_with_stored_tables_equals_dp_simulating_and_simulates_nothing(tmp_path):
-    library = _library()
+    library = small_library()
     track = make_track("SLSSRSSLLS")
     plain = AbstractDP(samples_per_cell=2, precompute=False)
     simulating = plain.learn(track, library)
@@ -75,7 +75,7 @@ def test_dp_with_stored_tables_equals_dp_simulating_and_simulates_nothing(tmp_pa
 
 
 def test_a_model_of_other_settings_is_refused_by_the_learner_and_on_disk(tmp_path):
-    library = _library()
+    library = small_library()
     settings = ModelSettings(stuck_slack=10)
     model, _ = obtain_model(tmp_path, library, settings, ["SS"])
     with pytest.raises(OptionModelError, match="stuck_slack=5"):
@@ -93,7 +93,7 @@ def test_a_model_of_other_settings_is_refused_by_the_learner_and_on_disk(tmp_pat
 
 
 def test_a_relearned_library_gets_its_own_model_directory(tmp_path):
-    library = _library()
+    library = small_library()
     other = dataclasses.replace(library, stats={**library.stats, "cpu_s": library.stats.get("cpu_s", 0.0) + 1.0})
     settings = ModelSettings()
     lib_path = tmp_path / "options-3x1x1-abc.safetensors"
@@ -104,13 +104,13 @@ def test_a_relearned_library_gets_its_own_model_directory(tmp_path):
 
 def test_unknown_context_is_refused():
     with pytest.raises(OptionModelError, match="'SX'"):
-        ContextModel("SX", _library(), ModelSettings())
+        ContextModel("SX", small_library(), ModelSettings())
 
 
 def test_options_not_run_from_an_entry_are_stored_as_skipped():
     """Pruned options (and hopeless ones, expected to take longer than the step limit) are never run: they must
     be marked skipped, never taken for options that go on from where they started."""
-    library = _library()
+    library = small_library()
     model = ContextModel("SS", library, ModelSettings(prune_margin=0.0))
     local, _ = entry_band(model.grid)
     out = model.simulate(local[:200])
@@ -124,7 +124,7 @@ def test_options_not_run_from_an_entry_are_stored_as_skipped():
 
 
 def test_snapped_states_lie_exactly_on_float64_nodes():
-    grid = _library().sets["S"].grid
+    grid = small_library().sets["S"].grid
     local, _ = entry_band(grid)
     nodes = grid.node_coords()
     on_node = torch.isin(local[:, 0], nodes[:, 0]) & torch.isin(local[:, 1], nodes[:, 1])
@@ -137,7 +137,7 @@ def test_prune_margin_is_validated():
 
 
 def test_all_goal_true_costs_equal_the_executors():
-    library = _library()
+    library = small_library()
     track = make_track("SL", closed=False)
     frames = TrackFrames(track)
     gen = torch.Generator().manual_seed(1)

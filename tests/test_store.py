@@ -364,8 +364,8 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
 @pytest.fixture
 def libraries(tmp_path) -> dict[str, Path]:
     """A library directory after a re-learn: the current library and model, the model of the library it replaced,
-    a format-3 model of the current library, a model whose library is gone, a format-1 library, a foreign file, an old and a fresh temporary file; and a
-    checkpoint directory with a current checkpoint."""
+    a format-3 model of the current library, a model whose library is gone, a format-1 library, a foreign file, an
+    old and a fresh temporary file; and a checkpoint directory with a current checkpoint."""
     d, settings = tmp_path / "libraries", ModelSettings()
     lib_path = d / library_name(defining_metadata(SPACING, TINY, PSEUDO, LEARNER))
     paths = {"library": lib_path}
@@ -381,8 +381,8 @@ def libraries(tmp_path) -> dict[str, Path]:
     paths["format-3 model"] = lib_path.with_name(f"{lib_path.stem}.model-0123456789ab")
     paths["format-3 model"].mkdir()
     old_model = {"format_version": "3", "context": "SF", "library": library_fingerprint(current), "settings": "{}"}
-    safetensors.torch.save_file({"keys": torch.zeros(1, dtype=torch.long)}, str(paths["format-3 model"] / "SF.safetensors"),
-                                metadata=old_model)
+    safetensors.torch.save_file({"keys": torch.zeros(1, dtype=torch.long)},
+                                str(paths["format-3 model"] / "SF.safetensors"), metadata=old_model)
     paths["orphan model"] = d / "options-9x9x9-gone.model-abc"
     _context_model(current).save(paths["orphan model"] / "SF.safetensors", "fp", {})
     paths["old library"] = d / "options-1x1x1-old.safetensors"
@@ -423,9 +423,9 @@ def _run(*argv: str) -> str:
 def test_list_judges_every_file(libraries):
     entries = {e.path: e for e in store.scan(libraries["dir"], libraries["checkpoints"])}
     states = {name: entries[libraries[name]].state for name in (*PRUNED, *KEPT)}
-    assert states == {"earlier model": "stale", "format-3 model": "stale", "orphan model": "stale", "old library": "stale",
-                      "old tmp": "temporary", "library": "current", "model": "current", "foreign": "unusable",
-                      "fresh tmp": "temporary", "checkpoint": "current"}
+    assert states == {"earlier model": "stale", "format-3 model": "stale", "orphan model": "stale",
+                      "old library": "stale", "old tmp": "temporary", "library": "current", "model": "current",
+                      "foreign": "unusable", "fresh tmp": "temporary", "checkpoint": "current"}
     assert {name for name in (*PRUNED, *KEPT) if entries[libraries[name]].prunable} == set(PRUNED)
     assert entries[libraries["library"]].detail == "1x1x1 value_iteration"
     assert "built from an earlier library" in entries[libraries["earlier model"]].detail

@@ -88,3 +88,16 @@ def test_progress_lines_name_the_stage_and_are_single_lines(tiny_run):
     print("\n".join(lines[:5]))
     assert any(line.startswith("flat: elapsed") and "vi/max_delta" in line for line in lines)
     assert all("\r" not in line and "\n" not in line for line in lines)
+
+
+def test_an_unfinished_lap_is_never_logged_as_a_number_of_steps(tmp_path):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=[*TINY, "stages.hrl=false", "figures=false", "eval.max_steps=3"])
+    results = run(cfg, tmp_path)
+    assert results["flat"]["finished"] is False and results["flat"]["steps"] is None
+    events = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert events.Scalars("flat/lap_finished")[-1].value == 0.0
+    assert "flat/lap_steps" not in tags and "final/flat_steps" not in tags
+    assert events.Scalars("final/flat_finished")[-1].value == 0.0

@@ -54,4 +54,5 @@ def check_settings(learner, counts: tuple[str, ...]) -> None:
     for key in counts:
         check_positive_int(f"abstract.{key}", getattr(learner, key), AbstractError)
     if not (isinstance(learner.failure_cost, (int, float)) and 0 < learner.failure_cost < float("inf")):
-        raise AbstractError(f"abstract.failure_cost must be a positive finite cost (steps); got {learner.failure_cost!r}")
+        raise AbstractError("abstract.failure_cost must be a positive finite cost (steps); "
+                            f"got {learner.failure_cost!r}")

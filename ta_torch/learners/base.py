@@ -55,3 +55,9 @@ def greedy(costs: torch.Tensor, speed: torch.Tensor, crash_ahead: torch.Tensor |
     return (masked - ACTION_PREFERENCE.to(costs.dtype)).argmin(-1)
 
 
+def node_stall_mask(domain) -> torch.Tensor:
+    """``(1, M, A)``: ``stall_mask`` at a domain's M grid nodes (a zero-speed node may not keep speed zero)."""
+    speed = torch.zeros(domain.n_nodes, dtype=torch.float64)
+    for block in domain.blocks():
+        speed[block.nodes] = block.state[:, 3]
+    return stall_mask(speed)[None]

@@ -24,7 +24,7 @@ import torch
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, entry_sums
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log, node_stall_mask
 from ta_torch.sim import N_ACTIONS
 
 
@@ -204,7 +204,7 @@ def q_learning(
             checkpoint.save(tensors, {"step": step + 1, "td_sum": td_sum})
     v_true = None
     if q_true is not None:
-        best = (q.masked_fill(_node_stall(domain, m), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
+        best = (q.masked_fill(node_stall_mask(domain), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
         v_true = q_true.gather(-1, best).squeeze(-1)
     checkpoint.clear()
     return LowLevelResult(q, v_true, {"updates": total * n_cars, "resumed_at": first,
@@ -228,11 +228,3 @@ def _read(table: torch.Tensor, seen: torch.Tensor, corners: Corners, cap: float)
     known_point = total > KNOWN_WEIGHT
     out = (values * w[None]).sum(2) / torch.where(known_point, total, 1.0)[None]
     return torch.where(known_point[None], out, torch.full_like(out, cap))
-
-
-def _node_stall(domain, m: int) -> torch.Tensor:
-    """``(1, M, A)`` stall mask at the nodes (zero-speed nodes may not keep speed zero)."""
-    speed = torch.zeros(m, dtype=torch.float64)
-    for block in domain.blocks():
-        speed[block.nodes] = block.state[:, 3]
-    return stall_mask(speed)[None]

@@ -1,0 +1,57 @@
+"""The abstract learners' one interface: a track and an option library in, completion values out.
+
+Every abstract learner (the Hydra group ``abstract``) has:
+- ``option_step_limit``: an option still running after this many steps is cut off and fails, while learning and in
+  the controller that drives the learned policy;
+- ``model_settings``: the ``option_model.ModelSettings`` of the stored option model it reads, or ``None`` when it
+  reads none (the app then builds or loads nothing for it);
+- ``describe()``: its settings, for results and file names;
+- ``learn(track, library, model=None, log=no_log) -> AbstractResult``; ``model`` is the stored option model by
+  context (``option_model.obtain_model``), handed only to learners whose ``model_settings`` is not ``None``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+from ta_torch.errors import UserError, check_positive_int
+from ta_torch.policy import AbstractPolicy
+
+if TYPE_CHECKING:
+    from ta_torch.option_model import ContextModel, ModelSettings
+    from ta_torch.options import OptionLibrary
+    from ta_torch.track import Track
+
+
+class AbstractError(UserError, ValueError):
+    """An abstract learner setting that cannot run; the message names the key and what is accepted."""
+
+
+@dataclass
+class AbstractResult:
+    """What an abstract learner returns: the policy and counters for reports (laps, samples, ...)."""
+
+    policy: AbstractPolicy
+    stats: dict = field(default_factory=dict)
+
+
+class AbstractLearner(Protocol):
+    option_step_limit: int
+
+    @property
+    def model_settings(self) -> ModelSettings | None: ...
+
+    def describe(self) -> dict: ...
+
+    def learn(self, track: Track, library: OptionLibrary, model: dict[str, ContextModel] | None = None,
+              log: Callable[[str, float, int], None] = ...) -> AbstractResult: ...
+
+
+def check_settings(learner, counts: tuple[str, ...]) -> None:
+    """Refuse step limits and counts below one and failure costs that are not positive."""
+    for key in counts:
+        check_positive_int(f"abstract.{key}", getattr(learner, key), AbstractError)
+    if not (isinstance(learner.failure_cost, (int, float)) and 0 < learner.failure_cost < float("inf")):
+        raise AbstractError(f"abstract.failure_cost must be a positive finite cost (steps); got {learner.failure_cost!r}")

@@ -1,0 +1,232 @@
+"""Throughput of the batched simulator and of grid interpolation: ``python -m ta_torch.bench``.
+
+Measures, in one run and on one machine:
+1. car-steps per second of ``TrackSim.step`` on track m4 for several batch sizes, eager and (optionally)
+   compiled with ``torch.compile`` (compilation and recompilation happen before timing);
+2. the scalar pure-Python reference (``ta_torch.reference.step``) on the same kind of cars, and the ratio
+   batched / scalar at N = 65,536;
+3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
+   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries.
+
+Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints a Markdown table
+and writes JSON (``--out``, default ``bench.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from ta_torch import reference
+from ta_torch.grid import UniformGrid, interpolate
+from ta_torch.sim import HEADING_STEP, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
+from ta_torch.track import STANDARD_TRACKS, Track, standard_track
+
+SIZES = (1, 1024, 65536, 262144)
+QUICK_SIZES = (1, 1024, 16384)
+RATIO_N = 65536
+
+
+def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """``n`` cars spread uniformly over the tiles of ``track``, heading roughly along it, on the lattices.
+
+    Returns:
+        ``(state (n, 4) float64, tile (n,) long)``.
+    """
+    tile = torch.randint(0, track.n_tiles, (n,), generator=gen)
+    t = track.tile_table().gather(tile)
+    ox, oy, c, s, mirror, is_turn = t.ox, t.oy, t.cos, t.sin, t.mirror, t.is_turn
+    u = torch.rand(n, generator=gen, dtype=torch.float64)
+    w = torch.rand(n, generator=gen, dtype=torch.float64)
+    theta, radius = u * (math.pi / 2), 1.0 + w  # a turn in polar form around its centre (0, 1.5)
+    turn = is_turn > 0.5
+    lx = torch.where(turn, radius * torch.sin(theta), u)
+    ly = torch.where(turn, 1.5 - radius * torch.cos(theta), w - 0.5) * mirror  # un-mirror a right turn
+    tangent = torch.where(turn, torch.round(theta / HEADING_STEP), 0.0) * mirror
+    noise = torch.randint(-3, 4, (n,), generator=gen).double()
+    h_idx = track.heading_index()[tile].double() + tangent + noise
+    h_idx = torch.remainder(h_idx + N_HEADINGS // 2, N_HEADINGS) - N_HEADINGS // 2
+    speed = torch.randint(0, N_SPEEDS, (n,), generator=gen).double() * SPEED_STEP
+    state = torch.stack([ox + c * lx - s * ly, oy + s * lx + c * ly, h_idx * HEADING_STEP, speed], dim=1)
+    return state, tile
+
+
+def best_rate(run: Callable[[], Any], work: float, target_s: float, repeats: int) -> float:
+    """Best ``work`` per second over ``repeats`` timings of ``run``, each repeated to last about ``target_s``."""
+    start = time.perf_counter()
+    run()
+    once = max(time.perf_counter() - start, 1e-7)
+    iterations = max(1, min(100_000, int(target_s / once)))
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(iterations):
+            run()
+        best = min(best, (time.perf_counter() - start) / iterations)
+    return work / best
+
+
+def bench_sim(sizes: Sequence[int], use_compile: bool, gen: torch.Generator, target_s: float,
+              repeats: int) -> dict[str, Any]:
+    track = standard_track("m4")
+    eager = TrackSim(track)
+    compiled = TrackSim(track, compile=True) if use_compile else None
+    rows, compile_s = [], 0.0
+    for n in sizes:
+        state, tile = sample_cars(track, n, gen)
+        actions = torch.randint(0, 9, (8, n), generator=gen)  # a few action batches, cycled
+        row: dict[str, Any] = {"n": n}
+        for mode, sim in (("eager", eager), ("compiled", compiled)):
+            if sim is None:
+                row[f"{mode}_car_steps_per_s"] = None
+                continue
+            if mode == "compiled":  # compile (or recompile for this shape) before timing
+                start = time.perf_counter()
+                sim.step(state, tile, actions[0])
+                compile_s += time.perf_counter() - start
+            cycle = iter(range(1 << 62))
+
+            def run(sim=sim, state=state, tile=tile, actions=actions, cycle=cycle):
+                sim.step(state, tile, actions[next(cycle) % 8])
+
+            row[f"{mode}_car_steps_per_s"] = best_rate(run, n, target_s, repeats)
+        rows.append(row)
+    return {"track": "m4", "tiles": STANDARD_TRACKS["m4"], "results": rows,
+            "compile_s": compile_s if use_compile else None}
+
+
+def bench_scalar(steps: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
+    """The scalar reference stepping ``steps`` independent cars one by one, in plain Python."""
+    track = standard_track("m4")
+    ref_track = reference.RefTrack(track.tiles)
+    state, tile = sample_cars(track, steps, gen)
+    cars = [(*s, k, a) for s, k, a in zip(state.tolist(), tile.tolist(), torch.randint(0, 9, (steps,),
+                                                                                          generator=gen).tolist())]
+
+    def run():
+        for x, y, heading, velocity, k, action in cars:
+            reference.step(ref_track, x, y, heading, velocity, k, action)
+
+    return {"steps": steps, "car_steps_per_s": best_rate(run, steps, target_s, repeats)}
+
+
+def bench_interpolation(queries: int, gen: torch.Generator, target_s: float, repeats: int,
+                        size: tuple[int, int, int] = (21, 21, 36), channels: int = 9) -> dict[str, Any]:
+    """``ta_torch.grid`` against ``F.grid_sample`` (bilinear, align_corners=True, border) on one 3-D grid."""
+    dtype = torch.float32
+    grid = UniformGrid(low=(0.0, -0.5, -math.pi), spacing=(0.05, 0.05, HEADING_STEP), size=size,
+                       periodic=(False, False, False))
+    table = torch.randn(1, grid.n_nodes, channels, generator=gen).to(dtype)
+    image = table[0].t().reshape(1, channels, *size).contiguous()  # (1, C, D, H, W)
+    low = torch.tensor(grid.low, dtype=dtype)
+    extent = torch.tensor([h * (n - 1) for h, n in zip(grid.spacing, size)], dtype=dtype)
+    coords = low + torch.rand(queries, 3, generator=gen).to(dtype) * extent
+    corners = grid.locate(coords)
+
+    def ours():
+        return interpolate(table, grid.locate(coords))[0]
+
+    def theirs():
+        normalised = (2.0 * (coords - low) / extent - 1.0).flip(-1).reshape(1, 1, 1, queries, 3)
+        out = F.grid_sample(image, normalised, mode="bilinear", padding_mode="border", align_corners=True)
+        return out.reshape(channels, queries).t()
+
+    max_abs_diff = float((ours() - theirs()).abs().max())
+    ours_qps = best_rate(ours, queries, target_s, repeats)
+    interp_only_qps = best_rate(lambda: interpolate(table, corners), queries, target_s, repeats)
+    theirs_qps = best_rate(theirs, queries, target_s, repeats)
+    return {"grid": list(size), "channels": channels, "queries": queries, "dtype": "float32",
+            "ta_torch_queries_per_s": ours_qps, "ta_torch_interpolate_only_queries_per_s": interp_only_qps,
+            "grid_sample_queries_per_s": theirs_qps, "ratio": ours_qps / theirs_qps, "max_abs_diff": max_abs_diff}
+
+
+def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
+    """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
+    rows = {row["n"]: row for row in sim["results"]}
+    n = RATIO_N if RATIO_N in rows else max(rows)
+    out: dict[str, Any] = {"n": n}
+    for mode in ("eager", "compiled"):
+        rate = rows[n][f"{mode}_car_steps_per_s"]
+        out[mode] = None if rate is None else rate / scalar["car_steps_per_s"]
+    return out
+
+
+def _fmt(value: float | None, suffix: str = "") -> str:
+    return "-" if value is None else f"{value:,.3g}{suffix}" if value < 1e3 else f"{value:,.0f}{suffix}"
+
+
+def markdown(results: dict[str, Any]) -> str:
+    sim, scalar, ratio, interp = results["sim"], results["scalar"], results["ratio"], results["interpolation"]
+    lines = ["| benchmark | N | eager | compiled |", "|---|---:|---:|---:|"]
+    for row in sim["results"]:
+        lines.append(f"| TrackSim.step on m4, car-steps/s | {row['n']:,} | {_fmt(row['eager_car_steps_per_s'])} "
+                     f"| {_fmt(row['compiled_car_steps_per_s'])} |")
+    lines.append(f"| scalar reference (pure Python), car-steps/s | 1 | {_fmt(scalar['car_steps_per_s'])} | - |")
+    lines.append(f"| batched / scalar | {ratio['n']:,} | {_fmt(ratio['eager'], 'x')} "
+                 f"| {_fmt(ratio['compiled'], 'x')} |")
+    shape = "x".join(map(str, interp["grid"]))
+    lines += ["", f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
+                  f"{interp['dtype']} | queries/s |", "|---|---:|",
+              f"| ta_torch.grid locate + interpolate | {_fmt(interp['ta_torch_queries_per_s'])} |",
+              "| ta_torch.grid interpolate (corners given) | "
+              f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
+              f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
+              f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]
+    if sim["compile_s"] is not None:
+        lines += ["", f"torch.compile time (all shapes, before timing): {sim['compile_s']:.1f} s"]
+    return "\n".join(lines)
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m ta_torch.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench.json"), help="JSON output file")
+    parser.add_argument("--quick", action="store_true", help="smaller sizes and shorter timings")
+    parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                        help="also time TrackSim(compile=True)")
+    parser.add_argument("--sizes", type=lambda s: [int(v) for v in s.split(",")], default=None,
+                        help=f"comma-separated batch sizes (default {','.join(map(str, SIZES))})")
+    parser.add_argument("--scalar-steps", type=int, default=None, help="steps of the scalar loop (default 3000)")
+    parser.add_argument("--queries", type=int, default=None, help="interpolation queries (default 65536)")
+    parser.add_argument("--target-s", type=float, default=None, help="seconds per timing (default 0.2)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
+    return parser.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
+    target_s = args.target_s if args.target_s is not None else (0.05 if args.quick else 0.2)
+    repeats = 2 if args.quick else 5
+    scalar_steps = args.scalar_steps or (1000 if args.quick else 3000)
+    queries = args.queries or (16384 if args.quick else 65536)
+    gen = torch.Generator().manual_seed(args.seed)
+    sim = bench_sim(sizes, args.compile, gen, target_s, repeats)
+    scalar = bench_scalar(scalar_steps, gen, target_s, repeats)
+    results = {
+        "meta": {"torch": torch.__version__, "python": platform.python_version(), "device": "cpu",
+                 "threads": torch.get_num_threads(), "quick": args.quick, "compile": args.compile,
+                 "seed": args.seed, "target_s": target_s, "repeats": repeats},
+        "sim": sim,
+        "scalar": scalar,
+        "ratio": ratios(sim, scalar),
+        "interpolation": bench_interpolation(queries, gen, target_s, repeats),
+    }
+    print(markdown(results))
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()

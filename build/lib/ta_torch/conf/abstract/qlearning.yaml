@@ -1,0 +1,10 @@
+_target_: ta_torch.abstract.AbstractQLearning
+n_cars: 2048
+n_steps: 1500
+alpha: 0.3
+epsilon_start: 0.3
+epsilon_end: 0.0
+option_step_limit: 100
+lap_step_limit: 2000
+failure_cost: 1000.0
+seed: ${seed}

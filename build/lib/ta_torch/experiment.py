@@ -1,0 +1,235 @@
+"""One run of the stages a config switches on: ``plan(cfg)`` validates everything, ``run(cfg, out_dir)`` runs.
+
+A run validates the whole config first (track, grid, partition, learners, memory), then learns and evaluates
+the stages that are switched on, and writes ``results.json``, ``trajectories/*.json`` and TensorBoard events
+into its output directory (SPEC section 7). ``ta_torch.app`` is the Hydra application around ``run``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import InterpolationResolutionError
+
+import ta_torch.config  # noqa: F401 - registers the configs' resolver
+from ta_torch import progress
+from ta_torch.abstract.base import AbstractLearner
+from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
+from ta_torch.checkpoint import Checkpoint
+from ta_torch.domain import GridSpacing, TrackDomain
+from ta_torch.errors import ConfigError, UserError, check_positive_int
+from ta_torch.evaluate import FlatController, drive, regret, speedup
+from ta_torch.io import atomic_write_json
+from ta_torch.library import defining_metadata, library_name, load_library, save_library
+from ta_torch.memory import check_memory
+from ta_torch.option_model import model_dir, obtain_model, track_contexts
+from ta_torch.options import learn_library
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.policy import HRLController
+from ta_torch.sim import DYNAMICS_VERSION
+from ta_torch.tb import Board
+from ta_torch.track import STANDARD_TRACKS, Track, make_track
+
+log = logging.getLogger("ta_torch")
+
+
+@dataclass
+class Plan:
+    """Everything a run needs, built and checked before any heavy work."""
+
+    track: Track
+    spacing: GridSpacing
+    partition: Partition
+    pseudo: PseudoReward
+    low_level: object
+    abstract: AbstractLearner | None
+    library_path: Path | None
+    max_steps: int
+
+
+def _instantiate(cfg: DictConfig, group: str, choices: str):
+    node = cfg.get(group)
+    if node is None or "_target_" not in node:
+        raise ConfigError(f"config group {group!r} is missing or has no _target_; choose one of {choices}")
+    try:
+        return instantiate(node)
+    except Exception as err:  # noqa: BLE001 - Hydra wraps the constructor's own error; surface its message
+        cause = err.__cause__ or err
+        if isinstance(cause, ImportError):  # a _target_ that names no class
+            raise ConfigError(f"{group}._target_={node['_target_']!r} cannot be imported; "
+                              f"choose one of {choices} ({group}=<name>)") from None
+        if isinstance(cause, UserError):  # the constructor's own check: its message names the key
+            raise cause from None
+        raise ConfigError(f"{group}: {cause}") from None
+
+
+def _tiles(cfg: DictConfig) -> str:
+    try:
+        return cfg.track.tiles
+    except InterpolationResolutionError as err:  # a standard track's tiles read from an unknown track.name
+        raise ConfigError(f"track.tiles: {err.__cause__ or err}".splitlines()[0]) from None
+
+
+def plan(cfg: DictConfig) -> Plan:
+    """Validate the config and build the run's objects (no learning yet)."""
+    t = cfg.track
+    tiles = _tiles(cfg)
+    name = t.name if STANDARD_TRACKS.get(t.name) == tiles else tiles
+    track = make_track(tiles, tuple(t.start), t.closed, name=name)
+    spacing = GridSpacing(**cfg.grid)
+    pseudo = PseudoReward(**cfg.pseudo_reward)
+    partition = _instantiate(cfg, "partition", "paper, single, or partition.n_u=.. n_h=.. n_v=..")
+    low_level = _instantiate(cfg, "low_level", "value_iteration, qlearning")
+    stages = cfg.stages
+    for key in stages:
+        if key not in ("flat", "hrl"):
+            raise ConfigError(f"stages.{key} is not a stage; the stages are flat and hrl")
+    abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
+    max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
+    if cfg.threads is not None:
+        check_positive_int("threads", cfg.threads)
+    library_path = None
+    if stages.hrl:
+        meta = defining_metadata(spacing, partition, pseudo, low_level.describe())
+        library_path = Path(cfg.library.path) if cfg.library.path else Path(cfg.library.dir) / library_name(meta)
+    check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
+                 learner=low_level, abstract=abstract, hrl_track=track)
+    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
+
+
+def _timed(fn):
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
+
+
+def _check_finite(stage: str, *tensors: torch.Tensor) -> None:
+    for t in tensors:
+        if t is not None and not bool(torch.isfinite(t).all()):
+            raise FloatingPointError(f"stage {stage!r} produced NaN or infinite values; the run stops here "
+                                     "(lower the learning rate or check the grid and pseudo-reward settings)")
+
+
+def _checkpoint(cfg: DictConfig, name: str, key: dict) -> Checkpoint:
+    """The checkpoint of a stage: a file named by a hash of what defines its result (see ``checkpoint.py``)."""
+    if not OmegaConf.select(cfg, "checkpoint.enabled", default=False):
+        return Checkpoint(None)
+    key = {**key, "store": [CHECKPOINT_FORMAT, DYNAMICS_VERSION]}  # a new format or simulator: a new file name
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return Checkpoint(Path(cfg.checkpoint.dir) / f"{name}-{digest}.safetensors", float(cfg.checkpoint.every_s),
+                      digest)
+
+
+def _log_lap(board: Board, stage: str, lap) -> None:
+    """A finished lap's steps, and whether it finished: an unfinished lap is never logged as a number of steps."""
+    board.scalar(f"{stage}/lap_finished", float(lap.finished), 0)
+    if lap.finished:
+        board.scalar(f"{stage}/lap_steps", lap.steps, 0)
+
+
+def run_flat(p: Plan, board: Board, out_dir: Path, checkpoint: Checkpoint | None = None) -> dict:
+    domain = TrackDomain(p.track, p.spacing)
+    result, times = _timed(lambda: p.low_level.learn(domain, log=board.scalar_fn("flat"), checkpoint=checkpoint))
+    _check_finite("flat", result.q)
+    lap = drive(p.track, FlatController(domain, result.q), "flat", p.max_steps)
+    lap.save(out_dir / "trajectories" / "flat.json")
+    _log_lap(board, "flat", lap)
+    q_bytes = result.q.numel() * result.q.element_size()
+    log.info("flat: %s in %.1f s CPU (%d nodes, Q %.0f MiB)", lap.steps if lap.finished else "not finished",
+             times["cpu_s"], domain.n_nodes, q_bytes / 2**20)
+    return {"steps": lap.steps, "finished": lap.finished, **times, "learner": p.low_level.describe(),
+            "nodes": domain.n_nodes, "q_mib": q_bytes / 2**20, **result.stats}
+
+
+def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | None = None):
+    """Load the run's option library if a matching one exists, else learn it and save it atomically."""
+    path = p.library_path
+    if reuse and path.exists():
+        lib = load_library(path, p.spacing, p.partition, p.pseudo, p.low_level.describe())
+        log.info("option library: loaded %s (learned in %.1f s CPU)", path, lib.stats.get("cpu_s", float("nan")))
+        return lib, True
+    lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
+                        checkpoint=checkpoint)
+    for kind, opts in lib.sets.items():
+        _check_finite(f"option library ({kind})", opts.q, opts.v_true)
+    save_library(lib, path)
+    log.info("option library: learned in %.1f s CPU, saved to %s", lib.stats["cpu_s"], path)
+    return lib, False
+
+
+def obtain_option_model(p: Plan, library, contexts=None):
+    """The stored option model the abstract learner reads (``option_model``), for the track's contexts or the
+    given ones: loaded from beside the library, or built and saved. ``(None, None)`` for a learner that reads
+    none (its ``model_settings`` is None)."""
+    settings = p.abstract.model_settings
+    if settings is None:
+        return None, None
+    contexts = track_contexts(p.track.tiles) if contexts is None else contexts
+    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info)
+
+
+def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
+    library, loaded = obtain_library(p, board, reuse, checkpoint)
+    model, model_info = obtain_option_model(p, library)
+    result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
+    _check_finite("abstract", result.policy.completion)
+    controller = HRLController(result.policy, p.abstract.option_step_limit)
+    lap = drive(p.track, controller, "hrl", p.max_steps)
+    lap.save(out_dir / "trajectories" / "hrl.json")
+    _log_lap(board, "hrl", lap)
+    log.info("hrl: %s, abstract stage %.2f s CPU", lap.steps if lap.finished else "not finished", times["cpu_s"])
+    return {
+        "steps": lap.steps, "finished": lap.finished, **times,
+        "abstract": {**p.abstract.describe(), **result.stats},
+        "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
+                    "wall_s": library.stats.get("wall_s"), "stats": library.stats},
+        **({"option_model": model_info} if model_info is not None else {}),
+        "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
+    }
+
+
+def run(cfg: DictConfig, out_dir: Path | str) -> dict:
+    """Run the stages of ``cfg``; write results.json, trajectories and TensorBoard events into ``out_dir``."""
+    out_dir = Path(out_dir)
+    p = plan(cfg)
+    try:
+        progress.configure(OmegaConf.select(cfg, "progress.every_s", default=progress.DEFAULT_EVERY_S))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results: dict = {"track": p.track.tiles}
+    with Board(out_dir if cfg.tensorboard else None, heartbeat=True) as board:
+        if cfg.stages.flat:
+            with progress.scope("flat"):
+                key = {"track": [p.track.tiles, list(cfg.track.start)], "grid": dict(cfg.grid),
+                       "learner": p.low_level.describe(), "threads": cfg.threads}
+                results["flat"] = run_flat(p, board, out_dir, _checkpoint(cfg, "flat", key))
+        if cfg.stages.hrl:
+            with progress.scope("hrl"):
+                lib_ckpt = _checkpoint(cfg, Path(p.library_path.name).stem, {"library": str(p.library_path.name),
+                                                                               "threads": cfg.threads})
+                results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
+        if cfg.stages.flat and cfg.stages.hrl:
+            results["regret"] = regret(results["hrl"], results["flat"])
+            results["speedup"] = speedup(results["hrl"], results["flat"])
+        if OmegaConf.select(cfg, "figures", default=False):
+            from ta_torch.plots import save_figures  # matplotlib is imported only when figures are asked for
+
+            laps = {stage: json.loads((out_dir / "trajectories" / f"{stage}.json").read_text())
+                    for stage in ("flat", "hrl") if stage in results}
+            for name, fig in save_figures(p.track, laps, out_dir).items():
+                board.figure(f"figures/{name}", fig)
+        results["config"] = OmegaConf.to_container(cfg, resolve=True)
+        board.final(results)
+    atomic_write_json(out_dir / "results.json", results)
+    return results

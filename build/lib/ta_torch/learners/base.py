@@ -1,0 +1,63 @@
+"""The low-level learners' one small interface: a domain in, value tables at the grid nodes out."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import torch
+
+from ta_torch.domain import ACTIONS, stall_mask
+from ta_torch.grid import Corners, interpolate
+
+# Near-ties between actions are broken toward speeding up, then toward going straight, never by action
+# order: an option is indifferent to how it crosses its exit edge as long as it takes as few steps, and
+# argmin's first-index rule (action 0: turn right and slow down) would make options needlessly slow.
+ACTION_PREFERENCE = (1e-3 * (ACTIONS % 3) + 5e-4 * (ACTIONS // 3 == 1)).float()
+
+# A cost no real path reaches: nodes that cannot reach a terminal, and options cut off at the step limit.
+DEFAULT_CAP = 1.0e4
+
+
+@dataclass
+class LowLevelResult:
+    """What a low-level learner returns.
+
+    Attributes:
+        q: ``(G, M, A)`` float32 action costs at the grid nodes (steps to go plus pseudo-cost); the policy of
+            goal g is greedy on the interpolated ``q[g]``.
+        v_true: ``(G, M)`` float32 true cost (expected steps to terminate) of each goal's greedy policy, or
+            ``None`` where it equals the policy's own value (the flat baseline: no pseudo-reward).
+        stats: counters for reports (sweeps or updates, car steps, ...).
+    """
+
+    q: torch.Tensor
+    v_true: torch.Tensor | None
+    stats: dict = field(default_factory=dict)
+
+
+Logger = Callable[[str, float, int], None]
+
+
+def no_log(tag: str, value: float, step: int) -> None:
+    return None
+
+
+def action_costs(q: torch.Tensor, corners: Corners, goal: torch.Tensor | None = None) -> torch.Tensor:
+    """Interpolated action costs: ``(N, A)`` for per-car goals ``goal (N,)``, else ``(G, N, A)``."""
+    return interpolate(q, corners, goal)
+
+
+def greedy(costs: torch.Tensor, speed: torch.Tensor, crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
+    """Greedy actions ``(..., N)`` from costs ``(..., N, A)``, never staying stopped at zero speed (``stall_mask``:
+    standing still, and speeding up straight on where ``crash_ahead (N,)`` says that crashes)."""
+    masked = torch.where(stall_mask(speed, crash_ahead), torch.full_like(costs, float("inf")), costs)
+    return (masked - ACTION_PREFERENCE.to(costs.dtype)).argmin(-1)
+
+
+def node_stall_mask(domain) -> torch.Tensor:
+    """``(1, M, A)``: ``stall_mask`` at a domain's M grid nodes (a zero-speed node may not keep speed zero)."""
+    speed = torch.zeros(domain.n_nodes, dtype=torch.float64)
+    for block in domain.blocks():
+        speed[block.nodes] = block.state[:, 3]
+    return stall_mask(speed)[None]

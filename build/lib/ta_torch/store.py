@@ -1,0 +1,513 @@
+"""Every stored file (option libraries, option models, checkpoints): writing, reading, versions and checks.
+
+A stored file is a safetensors file (never pickle) whose string metadata carry, besides what its owner stores:
+- ``ta_torch_kind``: ``library``, ``option_model`` or ``checkpoint`` (see ``Kind``);
+- ``format_version``: the layout version of that kind;
+- ``dynamics``: ``sim.DYNAMICS_VERSION``, the digest of everything the simulator's dynamics depend on;
+- ``checksums``: a JSON object {tensor name: sha256 hex digest of the tensor's bytes}.
+
+Writes are atomic (``io.atomic_write``). Reading refuses, with one line that names the file, the problem and
+what to do, a file that is truncated or not safetensors, of another kind, format version or dynamics, without
+ta_torch metadata, missing a tensor or holding one of another shape or dtype (when the caller says what it
+expects), holding NaN or infinite values (where the caller asks for finite ones), or whose tensor bytes do not
+match their checksum. A refused file is never overwritten or removed. The header alone (metadata, tensor
+shapes) is read without reading any tensor: ``read_header``.
+
+``python -m ta_torch.store list|prune`` lists the stored files and removes those that can never be used again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+import time
+import weakref
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from ta_torch import sim
+from ta_torch.errors import UserError
+from ta_torch.io import TMP_SUFFIX, atomic_write
+
+STORE_KEYS = ("ta_torch_kind", "format_version", "dynamics", "checksums")
+MAX_HEADER = 100_000_000  # bytes; safetensors' own bound
+TMP_STALE_S = 3600.0  # a temporary file untouched this long is a leftover of an interrupted write
+# safetensors dtype codes: bytes per element, and the torch dtypes callers name
+ITEM_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E5M2": 1, "F8_E4M3": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
+              "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}
+DTYPE_CODES = {torch.bool: "BOOL", torch.uint8: "U8", torch.int8: "I8", torch.int16: "I16", torch.float16: "F16",
+               torch.bfloat16: "BF16", torch.int32: "I32", torch.float32: "F32", torch.int64: "I64",
+               torch.float64: "F64"}
+_CODE_NAMES = {code: str(dtype).removeprefix("torch.") for dtype, code in DTYPE_CODES.items()}
+
+
+class StoreError(UserError, ValueError):
+    """A stored file that cannot be used; the message names the file, the problem and what to do."""
+
+
+@dataclass(frozen=True)
+class Kind:
+    """One kind of stored file.
+
+    Attributes:
+        name: the ``ta_torch_kind`` metadata value.
+        format_version: the current layout version of this kind; a file of another version is refused.
+        label: how messages name such a file ("option library").
+        remedy: what to do with a refused file; ``{path}`` and ``{parent}`` are filled in.
+        error: the ``StoreError`` subclass raised for this kind.
+        legacy_keys: metadata keys that mark a file of this kind written before the store (no ``ta_torch_kind``).
+    """
+
+    name: str
+    format_version: str
+    label: str
+    remedy: str
+    error: type[StoreError] = StoreError
+    legacy_keys: tuple[str, ...] = ()
+
+    def fail(self, path: Path, problem: str) -> StoreError:
+        """The error for ``path``: ``"<label> <path> <problem>; <remedy>"``."""
+        remedy = self.remedy.format(path=path, parent=Path(path).parent)
+        return self.error(f"{self.label} {path} {problem}; {remedy}")
+
+
+class TensorEntry(NamedTuple):
+    """One tensor in a header: dtype code (``"F32"``), shape, byte range in the data section."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    start: int
+    end: int
+
+
+@dataclass(frozen=True)
+class Header:
+    """A stored file's header, read without its tensors.
+
+    Attributes:
+        path: the file.
+        metadata: every metadata string.
+        tensors: name -> ``TensorEntry``.
+        checksums: the parsed ``checksums`` metadata; None when absent or not a JSON object of strings.
+        size: the file's size in bytes.
+    """
+
+    path: Path
+    metadata: dict[str, str]
+    tensors: dict[str, TensorEntry]
+    checksums: dict[str, str] | None
+    size: int
+
+
+class Problem(NamedTuple):
+    """Why a header cannot be used: ``text`` follows the file's name in the message; ``stale`` is True for a file of
+    this kind written for another format version or other dynamics (it can never be used again)."""
+
+    text: str
+    stale: bool
+
+
+# -- checksums -----------------------------------------------------------------------------------------------------
+
+_MEMO: dict[int, tuple[weakref.ref, int, str]] = {}  # id(tensor) -> (tensor, version counter, digest)
+
+
+def _buffer(t: torch.Tensor) -> memoryview:
+    """The tensor's bytes as safetensors stores them (little-endian, C order): a zero-copy view when contiguous."""
+    flat = t.detach().cpu().contiguous().reshape(-1)
+    return memoryview(flat.view(torch.uint8).numpy())
+
+
+def tensor_checksum(t: torch.Tensor, cached: bool = False) -> str:
+    """sha256 hex digest of a tensor's bytes (any dtype, bool included).
+
+    ``cached=True`` reuses the digest last computed for this very tensor object when it has not been modified in
+    place since (its version counter); reads and writes always hash afresh.
+    """
+    hit = _MEMO.get(id(t))
+    if cached and hit is not None and hit[0]() is t and hit[1] == t._version:
+        return hit[2]
+    digest = hashlib.sha256(_buffer(t)).hexdigest()
+    key = id(t)
+    _MEMO[key] = (weakref.ref(t, lambda _, key=key: _MEMO.pop(key, None)), t._version, digest)
+    return digest
+
+
+def checksums(tensors: dict[str, torch.Tensor], cached: bool = False) -> dict[str, str]:
+    return {name: tensor_checksum(t, cached) for name, t in sorted(tensors.items())}
+
+
+# -- writing -------------------------------------------------------------------------------------------------------
+
+
+def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
+    """Write ``tensors`` and the string ``metadata`` atomically, adding the store's keys (``STORE_KEYS``)."""
+    for key, value in metadata.items():
+        if not isinstance(value, str):
+            raise TypeError(f"store.write: metadata {key!r} must be a string, got {type(value).__name__}")
+    own = {"ta_torch_kind": kind.name, "format_version": kind.format_version, "dynamics": sim.DYNAMICS_VERSION}
+    for key, value in own.items():
+        if key in metadata and metadata[key] != value:
+            raise ValueError(f"store.write: metadata {key!r} is {metadata[key]!r}, but the store writes {value!r}")
+    if "checksums" in metadata:
+        raise ValueError("store.write: metadata 'checksums' is the store's own; leave it out")
+    meta = {**metadata, **own, "checksums": json.dumps(checksums(tensors), sort_keys=True)}
+    contiguous = {name: t.contiguous() for name, t in tensors.items()}
+    atomic_write(Path(path), lambda tmp: save_file(contiguous, str(tmp), metadata=meta))
+
+
+# -- reading -------------------------------------------------------------------------------------------------------
+
+
+def parse_header(path: Path, kind: Kind) -> Header:
+    """The header of a safetensors file, checked for structure only (not for kind, version or dynamics)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(8)
+            if len(head) < 8:
+                raise kind.fail(path, "is truncated (shorter than its 8-byte header length)")
+            n = int.from_bytes(head, "little")
+            if n <= 0 or n > MAX_HEADER or n > size - 8:
+                raise kind.fail(path, f"is truncated or not a safetensors file (header length {n})")
+            raw = json.loads(f.read(n))
+    except OSError as err:
+        raise kind.fail(path, f"cannot be read ({err})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise kind.fail(path, f"is corrupted: its header is not valid JSON ({err})") from None
+    if not isinstance(raw, dict):
+        raise kind.fail(path, f"is not a safetensors file: its header is JSON {type(raw).__name__}, not an object")
+    meta = raw.pop("__metadata__", None)
+    if not isinstance(meta, dict) or not all(isinstance(v, str) for v in meta.values()):
+        raise kind.fail(path, "has no ta_torch metadata; it was not written by ta_torch")
+    tensors = {name: _entry(path, kind, name, value) for name, value in raw.items()}
+    need = max((t.end for t in tensors.values()), default=0)
+    if 8 + n + need > size:
+        raise kind.fail(path, f"is truncated or corrupted: its tensors need {need} bytes after the header, "
+                              f"the file holds {size - 8 - n}")
+    if 8 + n + need < size:
+        raise kind.fail(path, f"is corrupted: {size - 8 - n - need} bytes follow its last tensor")
+    try:
+        sums = json.loads(meta.get("checksums", ""))
+    except json.JSONDecodeError:
+        sums = None
+    if not (isinstance(sums, dict) and all(isinstance(v, str) for v in sums.values())):
+        sums = None
+    return Header(path, meta, tensors, sums, size)
+
+
+def _entry(path: Path, kind: Kind, name: str, value) -> TensorEntry:
+    bad = kind.fail(path, f"is corrupted: its header entry for tensor {name} is not a safetensors tensor entry")
+    if not isinstance(value, dict):
+        raise bad
+    dtype, shape, offsets = value.get("dtype"), value.get("shape"), value.get("data_offsets")
+    ints = isinstance(shape, list) and isinstance(offsets, list) and len(offsets) == 2 and all(
+        isinstance(i, int) and i >= 0 for i in [*shape, *offsets])
+    if dtype not in ITEM_BYTES or not ints:
+        raise bad
+    entry = TensorEntry(dtype, tuple(shape), offsets[0], offsets[1])
+    want = math.prod(entry.shape) * ITEM_BYTES[dtype]
+    if entry.end - entry.start != want:
+        raise kind.fail(path, f"is truncated or corrupted: tensor {name}'s data_offsets {offsets} hold "
+                              f"{entry.end - entry.start} bytes, but {_describe(dtype, entry.shape)} needs {want}")
+    return entry
+
+
+def _describe(code: str, shape: tuple[int, ...]) -> str:
+    return f"{_CODE_NAMES.get(code, code)} {tuple(shape)}"
+
+
+def problem(header: Header, kind: Kind) -> Problem | None:
+    """What makes ``header`` unusable as a current file of ``kind`` (None: nothing)."""
+    meta, version = header.metadata, kind.format_version
+    found = meta.get("ta_torch_kind")
+    if found is None and kind.legacy_keys and all(k in meta for k in kind.legacy_keys):
+        was = meta.get("format_version")
+        if was is None:
+            return Problem(f"was written by an earlier version of ta_torch (no format_version; this one reads "
+                           f"format {version})", True)
+        if was != version:
+            return _format_problem(was, version)
+    if found is None:
+        return _lacks("ta_torch_kind")
+    if found != kind.name:
+        return Problem(f"is a {found} file, not a {kind.name} file (ta_torch_kind {found!r}); point to the right "
+                       "file", False)
+    for key, want in (("format_version", version), ("dynamics", sim.DYNAMICS_VERSION)):
+        if key not in meta:
+            return _lacks(key)
+        if meta[key] != want:
+            if key == "format_version":
+                return _format_problem(meta[key], want)
+            return Problem(f"does not match this run: dynamics is {meta[key]} in the file but {want} in the run; "
+                           "it was made with other simulator dynamics", True)
+    if "checksums" not in meta:
+        return _lacks("checksums")
+    if header.checksums is None:
+        return Problem("is corrupted: its checksums metadata is not a JSON object of tensor digests", False)
+    for name in header.tensors:
+        if name not in header.checksums:
+            return Problem(f"is corrupted: its checksums do not list tensor {name}", False)
+    for name in header.checksums:
+        if name not in header.tensors:
+            return Problem(f"is truncated or corrupted: its checksums list tensor {name}, which it does not hold",
+                           False)
+    return None
+
+
+def _lacks(key: str) -> Problem:
+    return Problem(f"lacks the metadata key {key!r}; it was not written by ta_torch, or by an older version of it",
+                   False)
+
+
+def _format_problem(found: str, want: str) -> Problem:
+    return Problem(f"does not match this run: format_version is {found} in the file but {want} in the run; it was "
+                   "written by another version of ta_torch", True)
+
+
+def read_header(path: Path, kind: Kind) -> Header:
+    """The header of a current file of ``kind`` (no tensor is read); raises ``kind.error`` for any other."""
+    header = parse_header(path, kind)
+    found = problem(header, kind)
+    if found is not None:
+        raise kind.fail(header.path, found.text)
+    return header
+
+
+def read_tensors(header: Header, kind: Kind, expected: dict[str, tuple[tuple[int, ...], torch.dtype]] | None = None,
+                 finite: Iterable[str] = ()) -> dict[str, torch.Tensor]:
+    """The tensors of a file whose header ``read_header`` gave, checked.
+
+    Args:
+        expected: name -> (shape, dtype) of tensors the file must hold (checked on the header, before reading).
+        finite: names of floating-point tensors that must hold no NaN or infinite value.
+    """
+    path = header.path
+    for name, (shape, dtype) in (expected or {}).items():
+        entry = header.tensors.get(name)
+        want = _describe(DTYPE_CODES[dtype], tuple(shape))
+        if entry is None or entry.shape != tuple(shape) or entry.dtype != DTYPE_CODES[dtype]:
+            got = "nothing (the file lacks it)" if entry is None else _describe(entry.dtype, entry.shape)
+            raise kind.fail(path, f"does not hold what this run expects: tensor {name} should be {want}, got {got}")
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, RuntimeError) as err:
+        raise kind.fail(path, f"is truncated or corrupted: {err}") from None
+    if set(tensors) != set(header.tensors):
+        raise kind.fail(path, "changed while it was being read (did another process rewrite it?)")
+    for name in sorted(tensors):
+        if tensor_checksum(tensors[name]) != header.checksums[name]:
+            raise kind.fail(path, f"is corrupted: tensor {name} does not match its checksum (its bytes changed "
+                                  "after it was written)")
+    for name in finite:
+        t = tensors[name]
+        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            raise kind.fail(path, f"is unusable: tensor {name} holds NaN or infinite values")
+    return tensors
+
+
+def read(path: Path, kind: Kind, expected: dict[str, tuple[tuple[int, ...], torch.dtype]] | None = None,
+         finite: Iterable[str] = ()) -> tuple[Header, dict[str, torch.Tensor]]:
+    """``read_header`` then ``read_tensors``."""
+    header = read_header(path, kind)
+    return header, read_tensors(header, kind, expected, finite)
+
+
+# -- the command line: list and prune ------------------------------------------------------------------------------
+
+
+class Entry(NamedTuple):
+    """One stored thing found by ``scan``: a file or an option-model directory.
+
+    ``state`` is ``current``, ``stale`` (can never be used again: ``prunable``), ``unusable`` (refused, but not
+    removed by prune: delete it by hand) or ``temporary``."""
+
+    path: Path
+    what: str
+    size: int
+    state: str
+    detail: str
+    prunable: bool
+
+
+def _kinds() -> dict[str, Kind]:
+    from ta_torch import checkpoint, library, option_model  # the owners of the kinds (they import this module)
+
+    return {k.name: k for k in (library.STORE_KIND, option_model.STORE_KIND, checkpoint.STORE_KIND)}
+
+
+def _kind_of(meta: dict, kinds: dict[str, Kind]) -> Kind | None:
+    if "ta_torch_kind" in meta:
+        return kinds.get(meta["ta_torch_kind"])
+    return next((k for k in kinds.values() if k.legacy_keys and all(key in meta for key in k.legacy_keys)), None)
+
+
+def _is_tmp(path: Path) -> bool:
+    return path.name.startswith(".") and path.name.endswith(TMP_SUFFIX) and path.is_file()
+
+
+def _tmp_entry(path: Path, now: float) -> Entry:
+    age = now - path.stat().st_mtime
+    old = age >= TMP_STALE_S
+    detail = (f"leftover of an interrupted write, {age / 3600:.1f} h old" if old
+              else f"modified {age:.0f} s ago: a write may be in progress, kept")
+    return Entry(path, "temporary file", path.stat().st_size, "temporary", detail, old)
+
+
+def _file_entry(path: Path, kinds: dict[str, Kind], fallback: Kind) -> tuple[Entry, Header | None]:
+    size = path.stat().st_size
+    try:
+        header = parse_header(path, fallback)
+    except StoreError as err:
+        return Entry(path, fallback.label, size, "unusable", str(err), False), None
+    kind = _kind_of(header.metadata, kinds)
+    if kind is None:
+        return Entry(path, "file", size, "unusable", "not a ta_torch file (no ta_torch_kind); kept", False), None
+    meta = header.metadata
+    detail = {"library": lambda: _library_detail(meta), "option_model": lambda: meta.get("context", "?"),
+              "checkpoint": lambda: f"key {meta.get('key', '?')}"}[kind.name]()
+    found = problem(header, kind)
+    if found is None:
+        return Entry(path, kind.label, size, "current", detail, False), header
+    return Entry(path, kind.label, size, "stale" if found.stale else "unusable", f"{detail}: {found.text}",
+                 found.stale), header
+
+
+def _library_detail(meta: dict) -> str:
+    try:
+        part, learner = json.loads(meta["partition"]), json.loads(meta["learner"])
+        return f"{part['n_u']}x{part['n_h']}x{part['n_v']} {learner.get('name', '?')}"
+    except (KeyError, TypeError, AttributeError, json.JSONDecodeError):
+        return "?"
+
+
+def _model_entry(directory: Path, kinds: dict[str, Kind], now: float) -> tuple[Entry, list[Entry]]:
+    """An option-model directory ``<library stem>.model-<hash>/`` and the temporary files inside it."""
+    from ta_torch.option_model import library_fingerprint
+
+    files = sorted(p for p in directory.iterdir() if p.suffix == ".safetensors" and p.is_file())
+    tmps = [_tmp_entry(p, now) for p in sorted(directory.iterdir()) if _is_tmp(p)]
+    size = sum(p.stat().st_size for p in files)
+    label = kinds["option_model"].label
+    contexts = ", ".join(p.stem for p in files) or "no tables"
+    library = directory.with_name(directory.name.split(".model-")[0] + ".safetensors")
+
+    def entry(state: str, why: str, prunable: bool) -> tuple[Entry, list[Entry]]:
+        return Entry(directory, label, size, state, f"{contexts}: {why}" if why else contexts, prunable), tmps
+
+    if not library.is_file():
+        return entry("stale", f"its library {library.name} is gone", True)
+    lib_entry, lib_header = _file_entry(library, kinds, kinds["library"])
+    if lib_entry.state == "stale":
+        return entry("stale", f"its library {library.name} is stale", True)
+    if lib_entry.state != "current" or lib_header is None:
+        return entry("unusable", f"its library {library.name} is unusable (prune removes this once it is deleted)",
+                     False)
+    fingerprint = library_fingerprint(lib_header)
+    usable, unreadable, stale = 0, 0, ""
+    for path in files:
+        model, header = _file_entry(path, kinds, kinds["option_model"])
+        if model.state == "current" and header.metadata.get("library") != fingerprint:
+            stale = stale or f"built from an earlier library than {library.name} as it is now"
+        elif model.state == "current":
+            usable += 1
+        elif model.state == "stale":
+            stale = stale or f"{path.name} {model.detail.split(': ', 1)[-1]}"
+        else:
+            unreadable += 1
+    if usable or not files:
+        return entry("current", f"built from {library.name} as it is now" if usable else "", False)
+    if unreadable:
+        return entry("unusable", "holds unreadable tables; delete it by hand", False)
+    return entry("stale", stale, True)
+
+
+def scan(libraries: Path, checkpoints: Path | None = None, now: float | None = None) -> list[Entry]:
+    """Every stored file and option-model directory in ``libraries`` and ``checkpoints``, judged."""
+    kinds, now = _kinds(), time.time() if now is None else now
+    entries = []
+    for directory, fallback in ((Path(libraries), kinds["library"]), (checkpoints, kinds["checkpoint"])):
+        if directory is None or not Path(directory).is_dir():
+            continue
+        for path in sorted(Path(directory).iterdir()):
+            if _is_tmp(path):
+                entries.append(_tmp_entry(path, now))
+            elif path.is_dir() and ".model-" in path.name:
+                model, tmps = _model_entry(path, kinds, now)
+                entries += [model, *tmps]
+            elif path.is_file() and path.suffix == ".safetensors":
+                entries.append(_file_entry(path, kinds, fallback)[0])
+    return entries
+
+
+def _mib(size: int) -> str:
+    return f"{size / 2**20:.2f} MiB"
+
+
+def _remove(entry: Entry) -> None:
+    if not entry.path.is_dir():
+        entry.path.unlink(missing_ok=True)
+        return
+    for path in entry.path.iterdir():
+        if path.suffix == ".safetensors" or _is_tmp(path):
+            path.unlink(missing_ok=True)
+    try:
+        entry.path.rmdir()
+    except OSError:  # it holds files the store did not write: they stay
+        pass
+
+
+def _name(entry: Entry) -> str:
+    return f"{entry.path}/" if entry.path.is_dir() else str(entry.path)
+
+
+def list_command(entries: list[Entry], out=sys.stdout) -> None:
+    for e in entries:
+        print(f"{e.state:9} {_name(e)}  {_mib(e.size)}  {e.what}: {e.detail}", file=out)
+    stale = sum(e.size for e in entries if e.prunable)
+    print(f"{len(entries)} entries, {_mib(sum(e.size for e in entries))}; {_mib(stale)} can be pruned "
+          "(python -m ta_torch.store prune)", file=out)
+
+
+def prune_command(entries: list[Entry], dry_run: bool, out=sys.stdout) -> int:
+    """Remove the prunable entries (or say what would go); returns the bytes freed."""
+    freed = 0
+    for e in entries:
+        if e.prunable:
+            print(f"{'would remove' if dry_run else 'removed'} {_name(e)} ({e.detail}), {_mib(e.size)}", file=out)
+            if not dry_run:
+                _remove(e)
+            freed += e.size
+    print(f"{'would free' if dry_run else 'freed'} {_mib(freed)}", file=out)
+    return freed
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ta_torch.store", description=__doc__.split("\n")[0])
+    parser.add_argument("command", choices=["list", "prune"])
+    parser.add_argument("dir", nargs="?", default="outputs/libraries", help="option libraries and their models")
+    parser.add_argument("--checkpoints", default="outputs/checkpoints", help="checkpoints (default %(default)s)")
+    parser.add_argument("--dry-run", action="store_true", help="prune: say what would be removed, remove nothing")
+    args = parser.parse_args(argv)
+    entries = scan(Path(args.dir), Path(args.checkpoints))
+    if args.command == "list":
+        list_command(entries)
+    else:
+        prune_command(entries, args.dry_run)
+    return 0
+
+
+if __name__ == "__main__":  # run the imported module's main: its classes are the ones the kinds use, not __main__'s
+    import importlib
+
+    sys.exit(importlib.import_module("ta_torch.store").main())
