@@ -64,8 +64,14 @@ def test_only_user_errors_become_one_line(capsys):
 
 @pytest.mark.slow
 def test_a_wheel_installed_in_a_fresh_venv_runs_from_another_directory(tmp_path):
-    dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(ROOT)], check=True,
+    src, dist = tmp_path / "src", tmp_path / "dist"  # a copy: building in the checkout would leave build/ there
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md", "ta_torch", "conf"):
+        if (ROOT / name).is_dir():
+            shutil.copytree(ROOT / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+        else:
+            shutil.copy(ROOT / name, src / name)
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)], check=True,
                    timeout=600)
     wheel = next(dist.glob("ta_torch-*.whl"))
     venv = tmp_path / "venv"
