@@ -46,6 +46,12 @@ class OptionSet:
         """``(M, G)``: ``v_true`` with each node's G values contiguous, for gathering every goal at few states."""
         return self.v_true.t().contiguous()
 
+    def greedy_actions(self, local: torch.Tensor, goal: torch.Tensor,
+                       crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
+        """Option-frame actions ``(N,)`` of cars at option-frame states ``(N, 4)`` following options ``goal (N,)``:
+        greedy on the interpolated ``q[goal]``, never staying stopped (``learners.base.greedy``)."""
+        return greedy(interpolate(self.q, self.grid.locate(local), goal), local[:, 3], crash_ahead)
+
     def true_costs_all_goals(self, local: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` every option's true cost at option-frame states ``(N, 4)``: one ``(C, G)`` gather and a
         batched ``(1, C) @ (C, G)`` product per state (the same values as ``interpolate`` on ``v_true``)."""
@@ -133,7 +139,7 @@ class OptionExecutor:
             part = local if idx is None else local.index_select(0, idx)
             g = goal if idx is None else goal.index_select(0, idx)
             crash = crash_ahead if crash_ahead is None or idx is None else crash_ahead.index_select(0, idx)
-            chosen = greedy(interpolate(opts.q, opts.grid.locate(part), g), part[:, 3], crash)
+            chosen = opts.greedy_actions(part, g, crash)
             if idx is None:
                 action = chosen
             else:
