@@ -57,8 +57,9 @@ class OptionSet:
         batched ``(1, C) @ (C, G)`` product per state (the same values as ``interpolate`` on ``v_true``)."""
         corners = self.grid.locate(local)
         n, c = corners.index.shape
-        rows = self.v_true_by_node.index_select(0, corners.index.reshape(-1)).view(n, c, -1)
-        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, -1)
+        g = self.v_true.shape[0]
+        rows = self.v_true_by_node.index_select(0, corners.index.reshape(-1)).view(n, c, g)
+        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, g)
 
 
 @dataclass

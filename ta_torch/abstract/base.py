@@ -16,6 +16,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
+import torch
+
 from ta_torch.errors import UserError, check_positive_int
 from ta_torch.policy import AbstractPolicy
 
@@ -56,3 +58,12 @@ def check_settings(learner, counts: tuple[str, ...]) -> None:
     if not (isinstance(learner.failure_cost, (int, float)) and 0 < learner.failure_cost < float("inf")):
         raise AbstractError("abstract.failure_cost must be a positive finite cost (steps); "
                             f"got {learner.failure_cost!r}")
+
+
+def fill_unseen(values: torch.Tensor, seen: torch.Tensor, failure_cost: float) -> torch.Tensor:
+    """Completion values of one tile ``(n_cells, G)`` with the entries no sample reached filled pessimistically:
+    an option no sample of a cell ran takes its worst value over the tile's other cells, and the failure cost
+    where no sample of the tile ran it at all (never the optimistic 0 of SPEC section 4)."""
+    worst = torch.where(seen, values, -float("inf")).amax(0)
+    worst = torch.where(seen.any(0), worst, failure_cost)
+    return torch.where(seen, values, worst[None])

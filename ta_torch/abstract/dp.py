@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings
+from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log
 from ta_torch.option_model import (
@@ -154,13 +154,7 @@ class AbstractDP:
             ran = (~out["skipped"]).float()
             sums = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, torch.where(ran > 0, target, 0.0))
             counts = torch.zeros(n_cells, n_goals).index_add_(0, cell_k, ran)
-            seen = counts > 0
-            mean = sums / counts.clamp(min=1.0)
-            # an option no sample of a cell ran: its worst value over the tile's other cells, and the failure
-            # cost where no sample ran it at all (never optimistic)
-            worst = torch.where(seen, mean, -float("inf")).amax(0)
-            worst = torch.where(seen.any(0), worst, self.failure_cost)
-            completion[k] = torch.where(seen, mean, worst[None])
+            completion[k] = fill_unseen(sums / counts.clamp(min=1.0), counts > 0, self.failure_cost)
         stats = {"model_tiles": len(model), "model_samples": sum(len(m[0]) for m in model),
                  "distinct_entries": sum(len(torch.unique(torch.cat(keys))) for keys in read.values()),
                  "simulated": simulated, "contexts": sorted(read)}
