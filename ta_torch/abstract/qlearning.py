@@ -1,24 +1,29 @@
 """Algorithm 1 of the paper (SPEC section 5): MAXQ completion values learned by cars running options on the track.
 
-Thousands of cars drive at once, each following one option at a time, epsilon-greedy over the options of its tile.
-When option ``g`` chosen at ``(k, c)`` ends in ``(k + 1, c')`` at ``s'``:
+Thousands of cars drive at once, each following one option at a time. When option ``g`` chosen at ``(k, c)`` ends
+in ``(k + 1, c')`` at ``s'``:
 
     C(k, c, g) <- (1 - alpha) C(k, c, g) + alpha * min_g' [V_g'(f_{k+1}(s')) + C(k + 1, c', g')]
 
-with ``C = 0`` past the finish, and ``failure_cost`` for an option cut off at the step limit. Cars that end options
-of one ``(k, c, g)`` in the same batched step are reduced to the **mean** of their targets (explicitly, over the
-distinct entries), which then counts as that many updates.
+with ``C = 0`` past the finish, and ``failure_cost`` for an option cut off. Cars that end options of one
+``(k, c, g)`` in the same batched step are reduced to the **mean** of their targets (explicitly, over the distinct
+entries), which then counts as that many updates.
 
 Where this learner departs from a plain reading of the paper, to converge within a budget of a few seconds:
-- **Step size by visits.** The ``n``-th update of an entry uses ``alpha_n = max(alpha, 1 / n)``: a running mean
-  of the targets at first, a constant step size later (so that early, optimistic targets are forgotten).
-- **Where cars start.** A car restarts (after finishing, or when an option fails) at the SPEC start state with
-  probability ``start_share``; otherwise at an entry state recorded earlier on this track: every car that enters a
-  tile writes its state and cell into that tile's buffer of the last ``buffer`` entries, and a restarting car
-  picks a tile uniformly among those with entries, then one of its entries. The options it then runs still run
-  on the track; the update is the one above.
-- **Hopeless options are not explored.** An option whose true cost from the car's state is at least the step limit
-  cannot finish in time; exploration picks uniformly among the others.
+- **Step size by visits.** The ``n``-th update of an entry uses ``alpha_n = max(alpha, 1 / n)``: the running mean
+  of its targets at first, a constant step size later.
+- **Known targets only.** The ``min_g'`` of a target runs over the entries some car has already updated: an
+  untouched entry's 0 would be an optimistic target (SPEC section 4). A car whose next cell has no known option
+  yet teaches nothing.
+- **Where and how cars explore: three phases** (``AbstractQLearning``). Cars first explore from the start with
+  random options and record the entry states they meet, a few per (tile, cell). Then a frontier moves from the
+  last tile to the first: from every recorded entry state of the frontier tile, cars run every option that can
+  finish in time, once each, so that each tile learns from the already learned tile after it (Q-learning is
+  off-policy: the target's ``min`` does not depend on how options were chosen). Last, laps from the start with
+  a decaying epsilon move the values toward the entry states the greedy policy meets. Every option runs on the
+  track; the update is the one above.
+- **Stuck options are cut off early**, as in the DP: an option still running ``stuck_slack`` steps after its true
+  cost predicts (or at ``option_step_limit``) fails.
 - **Never optimistic afterwards.** The learned policy reads, for an entry no car ever updated, the worst value of
   that option over the tile's other cells, or the failure cost (``base.fill_unseen``), not the starting 0.
 """
@@ -59,98 +64,130 @@ def update_means_(values: torch.Tensor, counts: torch.Tensor, entry: torch.Tenso
 
 
 class EntryBuffers:
-    """The last ``size`` entry states of every tile of a track, recorded as cars enter tiles.
+    """Up to ``size`` entry states of every (tile, cell) of a track, the first ones recorded as cars enter tiles.
 
     Attributes:
-        state: ``(K, size, 4)`` float64 world states; cell: ``(K, size)`` long entry cells;
-        written: ``(K,)`` long entries written so far (slots ``written % size`` are overwritten in turn).
+        state: ``(K, n_cells, size, 4)`` float64 world states; filled: ``(K, n_cells)`` long slots in use.
     """
 
-    def __init__(self, n_tiles: int, size: int):
-        self.size = size
-        self.state = torch.zeros(n_tiles, size, 4, dtype=torch.float64)
-        self.cell = torch.zeros(n_tiles, size, dtype=torch.long)
-        self.written = torch.zeros(n_tiles, dtype=torch.long)
+    def __init__(self, n_tiles: int, n_cells: int, size: int):
+        self.size, self.n_cells = size, n_cells
+        self.state = torch.zeros(n_tiles, n_cells, size, 4, dtype=torch.float64)
+        self.filled = torch.zeros(n_tiles, n_cells, dtype=torch.long)
 
     def record(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> None:
-        """Write entries ``(N, 4), (N,), (N,)``. Cars entering one tile in the same step take consecutive slots (the
-        rank of each within its tile, from a stable sort); beyond ``size`` of them the first ``size`` are kept."""
-        order = torch.argsort(tile, stable=True)
-        tile, state, cell = tile[order], state[order], cell[order]
-        rank = torch.arange(len(tile)) - torch.searchsorted(tile, tile, side="left")
-        keep = rank < self.size
-        tile, state, cell, rank = tile[keep], state[keep], cell[keep], rank[keep]
-        slot = torch.remainder(self.written.index_select(0, tile) + rank, self.size)
-        flat = tile * self.size + slot  # distinct: (tile, rank) pairs are distinct and rank < size
-        self.state.view(-1, 4).index_copy_(0, flat, state)
-        self.cell.view(-1).index_copy_(0, flat, cell)
-        self.written.index_add_(0, tile, torch.ones_like(tile))
+        """Keep entries ``(N, 4), (N,), (N,)`` in their (tile, cell)'s free slots. Cars entering one (tile, cell) in
+        the same step take consecutive free slots by their rank (a stable sort); the ones beyond the last slot are
+        dropped."""
+        group = tile * self.n_cells + cell
+        order = torch.argsort(group, stable=True)
+        group, state = group[order], state[order]
+        slot = self.filled.view(-1).index_select(0, group) + torch.arange(len(group)) - torch.searchsorted(
+            group, group, side="left")
+        keep = slot < self.size
+        group, state, slot = group[keep], state[keep], slot[keep]
+        self.state.view(-1, 4).index_copy_(0, group * self.size + slot, state)  # distinct (group, slot) pairs
+        self.filled.view(-1).index_add_(0, group, torch.ones_like(group))
 
-    def sample(self, n: int, gen: torch.Generator, low: int = 0,
-               high: int | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None:
-        """``n`` recorded entries of tiles in ``[low, high)``: a tile uniform among those with entries, then one of its
-        entries uniformly; ``(state (n, 4), tile (n,), cell (n,))``, or None while no such tile has any."""
-        filled = (self.written[low:high] > 0).nonzero().flatten() + low
-        if len(filled) == 0:
-            return None
-        tile = filled[torch.randint(0, len(filled), (n,), generator=gen)]
-        available = self.written.index_select(0, tile).clamp(max=self.size)
-        slot = (torch.rand(n, generator=gen, dtype=torch.float64) * available).long()
-        flat = tile * self.size + slot
-        return self.state.view(-1, 4).index_select(0, flat), tile, self.cell.view(-1).index_select(0, flat)
+    def fewest_entries(self) -> int:
+        """The fewest entries recorded in a tile after the first (whose one entry is the start state)."""
+        per_tile = self.filled[1:].sum(1)
+        return int(per_tile.min()) if len(per_tile) else self.size
+
+    def entries(self, tile: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every recorded entry of ``tile``: ``(state (m, 4), cell (m,))``."""
+        used = torch.arange(self.size)[None, :] < self.filled[tile][:, None]  # (n_cells, size)
+        cell = torch.arange(self.n_cells)[:, None].expand_as(used)[used]
+        return self.state[tile][used], cell
+
+    def sample(self, n: int, gen: torch.Generator, low: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``n`` recorded entries of tiles ``>= low``, uniform over their slots in use: ``(state (n, 4), tile (n,),
+        cell (n,))``. There is always one: tile 0's start state is recorded first (``_Run``)."""
+        used = (torch.arange(self.size)[None, None, :] < self.filled[low:, :, None]).reshape(-1).nonzero().flatten()
+        flat = used[torch.randint(0, len(used), (n,), generator=gen)] + low * self.n_cells * self.size
+        group = torch.div(flat, self.size, rounding_mode="floor")
+        return (self.state.view(-1, 4).index_select(0, flat), torch.div(group, self.n_cells, rounding_mode="floor"),
+                torch.remainder(group, self.n_cells))
+
+    def front(self) -> int:
+        """The last tile with a recorded entry."""
+        return int((self.filled.sum(1) > 0).nonzero().max())
+
+
+@dataclass
+class _Cars:
+    """A batch of cars, each in an option: states ``(n, 4)``, and ``(n,)`` tiles, entry cells, options, option
+    step limits and the steps taken in the current option and since the car's restart."""
+
+    state: torch.Tensor
+    tile: torch.Tensor
+    cell: torch.Tensor
+    goal: torch.Tensor
+    limit: torch.Tensor
+    option_age: torch.Tensor
+    lap_age: torch.Tensor
+
+    def take(self, idx: torch.Tensor) -> _Cars:
+        return _Cars(*(getattr(self, f).index_select(0, idx) for f in self.__dataclass_fields__))
 
 
 @dataclass
 class AbstractQLearning:
-    """Algorithm 1 with ``n_cars`` cars at once (see the module docstring), in three phases of batched steps:
+    """Algorithm 1 with up to ``n_cars`` cars at once, in three phases of batched steps (module docstring):
 
-    1. *explore*: cars drive from the start with uniformly random options (among those that can finish in time),
-       restarting at the start or at a recorded entry, until every tile has ``min_entries`` recorded entry states
-       (at most ``explore_steps`` steps);
-    2. *sweep*: a frontier moves from the last tile to the first, ``steps_per_tile`` steps each; a car restarts at
-       a recorded entry of a tile in ``[frontier, frontier + window)`` and runs ``window`` options there
-       (epsilon-greedy with ``epsilon_sweep``), so each tile's values are learned from targets already learned;
-    3. *laps*: ``lap_steps`` steps of laps from the start, epsilon decaying from ``epsilon_start`` to
-       ``epsilon_end``, so the values settle on the entry states the greedy policy meets.
+    1. *explore*: ``explore_cars`` cars drive from the start with options chosen epsilon-greedily (``epsilon_explore``),
+       restarting at the start (``start_share``) or at a recorded entry, until every tile has ``min_entries``
+       recorded entry states (at most ``explore_steps`` steps); ``samples_per_cell`` entries are kept per cell;
+    2. *sweep*: from the last tile to the first, every option that can finish in time is run once from every
+       recorded entry of the tile (``n_cars`` at a time);
+    3. *laps*: ``lap_steps`` steps of ``n_cars`` laps from the start, epsilon decaying from ``epsilon_start`` to
+       ``epsilon_end``.
 
     Attributes:
-        n_cars: cars driving at once.
-        explore_steps, min_entries, steps_per_tile, window, lap_steps: the phases above.
+        n_cars: cars driving at once in the sweep and the laps; explore_cars: while exploring.
+        explore_steps, min_entries, samples_per_cell, lap_steps: the phases above.
         alpha: the floor of the step size of the completion update (``alpha_n = max(alpha, 1 / n)``).
-        epsilon_sweep: option exploration in the sweep; epsilon_start, epsilon_end: in the laps.
+        epsilon_explore: option exploration while exploring; epsilon_start, epsilon_end: in the laps.
         start_share: share of the explore phase's restarts at the SPEC start state (the others at recorded entries).
-        buffer: entry states recorded per tile.
         option_step_limit: an option still running after this many steps is cut off and fails.
+        stuck_slack: ... and so is one running this many steps longer than its true cost predicts.
+        prune_margin: the sweep does not run options slower than the fastest from an entry by more than this (steps;
+            None: it runs them all).
         lap_step_limit: a car driving longer than this since its restart restarts (its last option fails).
         failure_cost: cost recorded for a failed option.
         seed: seed of the stage's ``torch.Generator``.
     """
 
     n_cars: int = 8192
+    explore_cars: int = 2048
     explore_steps: int = 600
-    min_entries: int = 64
-    steps_per_tile: int = 6
-    window: int = 2
-    lap_steps: int = 100
+    explore_window: int = 4
+    min_entries: int = 24
+    samples_per_cell: int = 3
+    lap_steps: int = 0
     alpha: float = 0.1
-    epsilon_sweep: float = 1.0
+    epsilon_explore: float = 1.0
     epsilon_start: float = 0.2
     epsilon_end: float = 0.0
     start_share: float = 0.2
-    buffer: int = 256
     option_step_limit: int = 100
+    stuck_slack: int = 3
+    prune_margin: float | None = None
+    sweep_options: int | None = 8
+    sweep_lag: float = 0.1
     lap_step_limit: int = 2000
     failure_cost: float = 1000.0
     seed: int = 0
 
     def __post_init__(self):
-        check_settings(self, ("n_cars", "min_entries", "window", "buffer", "option_step_limit", "lap_step_limit"))
-        for key in ("explore_steps", "steps_per_tile", "lap_steps"):
+        check_settings(self, ("n_cars", "explore_cars", "explore_window", "min_entries", "samples_per_cell", "option_step_limit", "stuck_slack",
+                              "lap_step_limit"))
+        for key in ("explore_steps", "lap_steps"):
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise AbstractError(f"abstract.{key} must be an integer >= 0; got {value!r}")
         check_rates("abstract", self, AbstractError)
-        for key in ("epsilon_sweep", "start_share"):
+        for key in ("epsilon_explore", "start_share"):
             if not 0 <= getattr(self, key) <= 1:
                 raise AbstractError(f"abstract.{key} must be in [0, 1]; got {getattr(self, key)!r}")
 
@@ -164,24 +201,21 @@ class AbstractQLearning:
 
     def learn(self, track: Track, library: OptionLibrary, model=None, log=no_log) -> AbstractResult:
         run = _Run(self, track, library, log)
-        k = track.n_tiles
-        steps = 0
-        while steps < self.explore_steps and not bool((run.buffers.written[1:] >= self.min_entries).all()):
-            run.step(1.0, lambda m: run.restart_anywhere(m), truncate=None)
-            steps += 1
-        explored = steps
-        for frontier in reversed(range(k)):
-            for _ in range(self.steps_per_tile):
-                run.step(self.epsilon_sweep, lambda m, f=frontier: run.restart_at(m, f, min(f + self.window, k)),
-                         truncate=self.window)
+        cars = run.restart(*run.at_start(self.explore_cars), self.epsilon_explore)
+        explored = 0
+        while explored < self.explore_steps and run.buffers.fewest_entries() < self.min_entries:
+            cars = run.drive(cars, self.epsilon_explore, run.near_front, record=True)
+            explored += 1
+        run.sweep()
+        cars = run.restart(*run.at_start(self.n_cars), self.epsilon_start)
         for i in range(self.lap_steps):
             epsilon = self.epsilon_start + (self.epsilon_end - self.epsilon_start) * i / max(self.lap_steps - 1, 1)
-            run.step(epsilon, lambda m: run.restart_at_start(m), truncate=None)
+            cars = run.drive(cars, epsilon, run.at_start)
         return AbstractResult(run.policy(), {**run.stats, "explore_steps": explored})
 
 
 class _Run:
-    """The cars and tables of one ``AbstractQLearning.learn``: ``step`` advances every car by one batched step."""
+    """The tables and counters of one ``AbstractQLearning.learn``."""
 
     def __init__(self, learner: AbstractQLearning, track: Track, library: OptionLibrary, log):
         self.learner, self.track, self.log = learner, track, log
@@ -190,18 +224,29 @@ class _Run:
         self.sizes = (track.n_tiles, library.partition.n_cells, library.n_goals)
         self.completion = torch.zeros(*self.sizes, dtype=torch.float32)
         self.counts = torch.zeros(self.completion.numel(), dtype=torch.float32)
-        self.buffers = EntryBuffers(track.n_tiles, learner.buffer)
-        n = learner.n_cars
-        self.state, self.tile = start_states(track, n)
-        self.buffers.record(self.state[:1], self.tile[:1], torch.zeros(1, dtype=torch.long))  # tile 0's one entry
-        self.cell = torch.zeros(n, dtype=torch.long)
-        self.goal = torch.zeros(n, dtype=torch.long)
-        self.option_age = torch.zeros(n, dtype=torch.long)
-        self.lap_age = torch.zeros(n, dtype=torch.long)
-        self.options_run = torch.zeros(n, dtype=torch.long)  # options ended since the car's restart
-        self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "restarts": 0}
+        self.buffers = EntryBuffers(track.n_tiles, library.partition.n_cells, learner.samples_per_cell)
+        start, tile, cell = self.at_start(1)
+        self.buffers.record(start, tile, cell)  # tile 0's one entry
+        self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "batched_steps": 0}
         self.t0 = time.perf_counter()
-        self._choose(torch.arange(n), *self._scores(self.state, self.tile, self.cell), 1.0)
+
+    # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,)) --
+
+    def at_start(self, m: int):
+        state, tile = start_states(self.track, m)
+        return state, tile, torch.zeros(m, dtype=torch.long)
+
+    def near_front(self, m: int):
+        """At the start (``start_share``), else at a recorded entry of the ``explore_window`` tiles before the
+        exploration front (the last tile reached), so that the front moves on at the speed of a car."""
+        fresh = self.at_start(m)
+        low = max(0, self.buffers.front() - self.learner.explore_window + 1)
+        recorded = self.buffers.sample(m, self.gen, low)
+        at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
+        return (torch.where(at_start[:, None], fresh[0], recorded[0]),
+                *(torch.where(at_start, a, b) for a, b in zip(fresh[1:], recorded[1:])))
+
+    # -- options --
 
     def _scores(self, state, tile, cell) -> tuple[torch.Tensor, torch.Tensor]:
         """``V_g(s) + C(k, c, g)`` and ``V_g(s)`` of every option for cars at ``state`` entering ``tile`` through
@@ -209,88 +254,128 @@ class _Run:
         costs = self.executor.true_costs(state, tile)
         return costs + self.completion[tile, cell], costs
 
-    def _choose(self, idx, scores, costs, epsilon: float) -> None:
-        """Epsilon-greedy options for cars ``idx``; exploration is uniform over the options that can finish in time."""
-        explore = torch.rand(len(idx), generator=self.gen) < epsilon
+    def _limit(self, costs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """The step at which option ``goal`` is cut off: ``stuck_slack`` steps after its true cost, at most the limit."""
+        lrn = self.learner
+        expected = costs.gather(1, goal[:, None])[:, 0].clamp(max=lrn.option_step_limit)
+        return (expected.ceil() + lrn.stuck_slack).clamp(max=lrn.option_step_limit).long()
+
+    def _choose(self, scores: torch.Tensor, costs: torch.Tensor, epsilon: float) -> torch.Tensor:
+        """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time."""
+        explore = torch.rand(len(scores), generator=self.gen) < epsilon
         noise = torch.rand(scores.shape, generator=self.gen).masked_fill_(costs >= self.learner.option_step_limit, 2.0)
-        self.goal[idx] = torch.where(explore, noise.argmin(1), scores.argmin(1))
-        self.option_age[idx] = 0
+        return torch.where(explore, noise.argmin(1), scores.argmin(1))
 
-    # -- where restarting cars start: (state (m, 4), tile (m,), cell (m,)) --
+    def restart(self, state, tile, cell, epsilon: float) -> _Cars:
+        scores, costs = self._scores(state, tile, cell)
+        goal = self._choose(scores, costs, epsilon)
+        zeros = torch.zeros(len(tile), dtype=torch.long)
+        return _Cars(state, tile, cell, goal, self._limit(costs, goal), zeros, zeros.clone())
 
-    def restart_at_start(self, m: int):
-        state, tile = start_states(self.track, m)
-        return state, tile, torch.zeros(m, dtype=torch.long)
-
-    def restart_anywhere(self, m: int):
-        fresh = self.restart_at_start(m)
-        recorded = self.buffers.sample(m, self.gen)
-        if recorded is None:
-            return fresh
-        at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
-        return (torch.where(at_start[:, None], fresh[0], recorded[0]),
-                *(torch.where(at_start, a, b) for a, b in zip(fresh[1:], recorded[1:])))
-
-    def restart_at(self, m: int, low: int, high: int):
-        recorded = self.buffers.sample(m, self.gen, low, high)
-        return self.restart_at_start(m) if recorded is None else recorded
-
-    def step(self, epsilon: float, restart, truncate: int | None) -> None:
-        """One batched step of every car: act, update the completion values of the options that ended, record the
-        entries, choose the next options, restart the cars that finished, failed or ran ``truncate`` options."""
+    def _step(self, cars: _Cars):
+        """One batched step of ``cars``; updates the completion values of the options that ended. Returns the step's
+        result, the cars entering their next tile (``going``), their cells there and their scores and costs."""
         lrn, (_, n_cells, n_goals) = self.learner, self.sizes
         ex = self.executor
-        out = ex.sim.step(self.state, self.tile, ex.act(self.state, self.tile, self.goal))
-        self.option_age += 1
-        self.lap_age += 1
-        failed = ~(out.advanced | out.finished) & (
-            (self.option_age >= lrn.option_step_limit) | (self.lap_age >= lrn.lap_step_limit))
+        out = ex.sim.step(cars.state, cars.tile, ex.act(cars.state, cars.tile, cars.goal))
+        cars.option_age += 1
+        cars.lap_age += 1
+        failed = ~(out.advanced | out.finished) & ((cars.option_age >= cars.limit) |
+                                                   (cars.lap_age >= lrn.lap_step_limit))
         ended = (out.advanced | out.finished | failed).nonzero().flatten()
-        # cars entering the next tile: their scores there give both the target and their next decision
         going = out.advanced.nonzero().flatten()
-        new_cell = ex.exit_cell(out.state.index_select(0, going), self.tile.index_select(0, going))
-        next_tile = out.tile
-        scores, costs = self._scores(out.state.index_select(0, going), next_tile.index_select(0, going), new_cell)
+        new_cell = ex.exit_cell(out.state.index_select(0, going), cars.tile.index_select(0, going))
+        next_tile = out.tile.index_select(0, going)
+        scores, costs = self._scores(out.state.index_select(0, going), next_tile, new_cell)
         if len(ended):
-            # onward values over the entries some car has updated: an unknown entry's 0 would be an optimistic
-            # target (SPEC section 4); a car whose next cell has no known option teaches nothing yet
-            known = self.counts.view(self.sizes)[next_tile.index_select(0, going), new_cell] > 0
-            target = torch.zeros(len(self.tile), dtype=torch.float32)
+            known = self.counts.view(self.sizes)[next_tile, new_cell] > 0
+            target = torch.zeros(len(cars.tile), dtype=torch.float32)
             target[going] = scores.masked_fill(~known, float("inf")).amin(1)
             target = torch.where(failed, lrn.failure_cost, target).index_select(0, ended)
             informed = torch.isfinite(target)
-            entry = (self.tile.index_select(0, ended) * n_cells + self.cell.index_select(0, ended)) * n_goals
-            entry = entry + self.goal.index_select(0, ended)
+            entry = (cars.tile.index_select(0, ended) * n_cells + cars.cell.index_select(0, ended)) * n_goals
+            entry = entry + cars.goal.index_select(0, ended)
             update_means_(self.completion.view(-1), self.counts, entry[informed], target[informed], lrn.alpha)
-            self.options_run[ended] += 1
-        self.state, self.tile = out.state, next_tile.clone()
-        self.cell[going] = new_cell
-        if len(going):
-            self.buffers.record(self.state.index_select(0, going), self.tile.index_select(0, going), new_cell)
-            self._choose(going, scores, costs, epsilon)
-        done = out.finished | failed
-        if truncate is not None:
-            done |= self.options_run >= truncate
-        again = done.nonzero().flatten()
-        if len(again):
-            state, tile, cell = restart(len(again))
-            self.state = self.state.clone()
-            self.state[again], self.tile[again], self.cell[again] = state, tile, cell
-            self.lap_age[again] = 0
-            self.options_run[again] = 0
-            self._choose(again, *self._scores(state, tile, cell), epsilon)
         st = self.stats
         st["finishes"] += int(out.finished.sum())
         st["failed_options"] += int(failed.sum())
         st["options"] += len(ended)
-        st["restarts"] += len(again)
-        st["car_steps"] += len(self.tile)
-        if st["car_steps"] // len(self.tile) % 100 == 0:
-            calls = st["car_steps"] // len(self.tile)
-            self.log("finishes", st["finishes"], calls)
-            self.log("failed_options", st["failed_options"], calls)
-            self.log("epsilon", epsilon, calls)
-            self.log("car_steps_per_s", st["car_steps"] / (time.perf_counter() - self.t0), calls)
+        st["car_steps"] += len(cars.tile)
+        st["batched_steps"] += 1
+        if st["batched_steps"] % 100 == 0:
+            self.log("finishes", st["finishes"], st["batched_steps"])
+            self.log("car_steps_per_s", st["car_steps"] / (time.perf_counter() - self.t0), st["batched_steps"])
+        return out, failed, going, new_cell, scores, costs
+
+    def drive(self, cars: _Cars, epsilon: float, restart, record: bool = False) -> _Cars:
+        """One step of cars that go on from option to option; those that finish or fail restart (``restart(m)``)."""
+        out, failed, going, new_cell, scores, costs = self._step(cars)
+        cars.state, cars.tile = out.state, out.tile.clone()
+        if len(going):
+            if record:
+                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell)
+            goal = self._choose(scores, costs, epsilon)
+            cars.cell[going], cars.goal[going] = new_cell, goal
+            cars.limit[going], cars.option_age[going] = self._limit(costs, goal), 0
+        again = (out.finished | failed).nonzero().flatten()
+        if len(again):
+            fresh = self.restart(*restart(len(again)), epsilon)
+            cars.state = cars.state.clone()
+            for name in fresh.__dataclass_fields__:
+                getattr(cars, name)[again] = getattr(fresh, name)
+        return cars
+
+    def landing_values(self, k: int) -> torch.Tensor:
+        """``(n_cells,)``: the least learned value ``min_g' V_g'(s) + C(k, c, g')`` over tile ``k``'s recorded entries
+        ``s`` in each cell ``c`` (over known entries only; ``inf`` for a cell with none). Past the last tile: 0."""
+        n_tiles, n_cells, _ = self.sizes
+        if k >= n_tiles:
+            return torch.zeros(n_cells)
+        state, cell = self.buffers.entries(k)
+        scores, _ = self._scores(state, torch.full((len(cell),), k, dtype=torch.long), cell)
+        known = self.counts.view(self.sizes)[k, cell] > 0
+        value = scores.masked_fill(~known, float("inf")).amin(1)
+        return torch.full((n_cells,), float("inf")).scatter_reduce_(0, cell, value, reduce="amin")
+
+    def _jobs(self, k: int) -> _Cars:
+        """Cars that each run one option once from a recorded entry of tile ``k``: the ``sweep_options`` options that
+        look best from the entry, ranked by ``V_g(s)`` plus the value of landing in goal cell ``g`` of the next tile
+        (``landing_values``), among those that can finish in time and are at most ``prune_margin`` steps slower than
+        the fastest."""
+        lrn = self.learner
+        state, cell = self.buffers.entries(k)
+        tile = torch.full((len(cell),), k, dtype=torch.long)
+        _, costs = self._scores(state, tile, cell)
+        runnable = costs < lrn.option_step_limit
+        if lrn.prune_margin is not None:  # options much slower from here than the fastest are not run
+            runnable &= costs <= costs.amin(1, keepdim=True) + lrn.prune_margin
+        if lrn.sweep_options is not None:
+            rank = (costs + self.landing_values(k + 1)[None, :]).masked_fill(~runnable, float("inf"))
+            best = rank.argsort(dim=1, stable=True)[:, :lrn.sweep_options]
+            runnable &= torch.zeros_like(runnable).scatter_(1, best, True) & torch.isfinite(rank)
+        entry, goal = runnable.nonzero(as_tuple=True)
+        zeros = torch.zeros(len(goal), dtype=torch.long)
+        return _Cars(state[entry], tile[entry], cell[entry], goal, self._limit(costs[entry], goal), zeros, zeros.clone())
+
+    def sweep(self) -> None:
+        """From the last tile to the first, each tile's jobs (``_jobs``); a tile's jobs start once at most
+        ``sweep_lag`` of the next tile's are still running (the slowest options, which rarely set the targets), and
+        the cars run their one option to its end (a loop over time, batched over every running job)."""
+        lrn = self.learner
+        k = self.sizes[0] - 1
+        cars, launched = self._jobs(k), None
+        launched = len(cars.tile)
+        while len(cars.tile) or k > 0:
+            while k > 0 and int((cars.tile == k).sum()) <= lrn.sweep_lag * launched:
+                k -= 1
+                jobs = self._jobs(k)
+                launched = len(jobs.tile)
+                cars = _Cars(*(torch.cat([getattr(cars, f), getattr(jobs, f)]) for f in cars.__dataclass_fields__))
+            if not len(cars.tile):
+                continue
+            out, failed, *_ = self._step(cars)
+            cars.state, cars.tile = out.state, out.tile
+            cars = cars.take((~(out.advanced | out.finished | failed)).nonzero().flatten())
 
     def policy(self) -> AbstractPolicy:
         """The learned completion values, unvisited entries filled pessimistically (``base.fill_unseen``)."""

@@ -1,0 +1,112 @@
+"""Known answers that a broken learner gets wrong.
+
+Each test below fails when one piece of a learner is broken on purpose (the note on each says which): an option's
+true cost against the steps its policy takes on a straight where they are exact; the DP's predicted cost against
+the lap its controller drives; the onward values the DP reads against the options' true costs (not the
+pseudo-reward-polluted values); Algorithm 1's completion values against the DP's on the same library.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import pytest
+import torch
+
+from ta_torch.abstract import AbstractDP, AbstractQLearning
+from ta_torch.domain import GridSpacing
+from ta_torch.evaluate import drive
+from ta_torch.learners import ValueIteration
+from ta_torch.option_model import ContextModel, ModelSettings, entry_band
+from ta_torch.options import learn_library
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.policy import HRLController
+from ta_torch.sim import start_states
+from ta_torch.track import make_track
+
+EXACT = GridSpacing(dx=0.1, dy=0.1)  # 0.1 m divides a step of 0.4 m: straight paths stay on grid nodes
+
+
+@functools.cache
+def exact_library():
+    """Value iteration on the 0.1 m grid, 3 x 1 x 1 goal sets (lateral thirds of the exit edge)."""
+    return learn_library(EXACT, Partition(3, 1, 1), PseudoReward(), ValueIteration())
+
+
+@functools.cache
+def learned(tiles: str, learner: str, seed: int = 0):
+    """A track, its abstract learner's result on ``exact_library`` and the lap its controller drives."""
+    track = make_track(tiles)
+    abstract = (AbstractDP(seed=seed, precompute=False) if learner == "dp"
+                else AbstractQLearning(n_cars=1024, explore_cars=512, seed=seed))
+    result = abstract.learn(track, exact_library())
+    lap = drive(track, HRLController(result.policy, abstract.option_step_limit), "hrl", 500)
+    start, tile = start_states(track, 1)
+    predicted = float(result.policy.entry_value(start, tile, torch.zeros(1, dtype=torch.long))[0])
+    return track, result, lap, predicted
+
+
+def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
+    """Broken on purpose by freezing value iteration's true costs at their start values: they are then no longer
+    the steps an option takes. Down the middle of a straight at top speed, the centre goal's option goes straight
+    on: from x it takes ``floor((1 - x) / 0.4) + 1`` steps, exactly, and every node on its way is a grid node."""
+    opts = exact_library().sets["S"]
+    grid = opts.grid
+    x = torch.arange(0.0, 1.0001, 0.1, dtype=torch.float64)
+    local = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x), torch.full_like(x, 0.4)], 1)
+    corners = grid.locate(local)
+    assert bool((corners.weight.max(1).values > 1 - 1e-9).all())  # every query is a node
+    node = corners.index[torch.arange(len(x)), corners.weight.argmax(1)]
+    centre = 1  # goal cell 1 of 3 lateral blocks: |u| < 1/6 m
+    want = torch.floor((1.0 - x + 1e-9) / 0.4) + 1
+    assert torch.allclose(opts.v_true[centre, node].double(), want, atol=1e-3), (opts.v_true[centre, node], want)
+
+
+def test_the_dps_predicted_cost_is_the_lap_it_drives():
+    """Broken on purpose by dropping the next tile's completion values from the DP's backward pass
+    (``target = onward.amin(-1)`` without ``+ rows``): the prediction from the start is then a few steps, the
+    lap dozens."""
+    for tiles in ("SSLSSRSS", "SRSLSSSL"):
+        _, _, lap, predicted = learned(tiles, "dp")
+        assert lap.finished
+        assert abs(predicted - lap.steps) <= 0.1 * lap.steps, (tiles, predicted, lap.steps)
+
+
+def test_the_onward_values_the_dp_reads_are_true_costs_not_pseudo_costs():
+    """Broken on purpose by having the option model's onward values read the pseudo-reward-polluted values (the
+    least action cost of ``q``) instead of the true costs ``v_true``: the two differ by the pseudo-reward wherever
+    an option cannot reach its own cell, and the DP must read the true ones (SPEC section 4)."""
+    library = exact_library()
+    model = ContextModel("SS", library, ModelSettings())
+    local, key = entry_band(model.grid)
+    out = model.lookup(local[:300], key[:300])
+    onward = model.onward(out["pos"])  # (n, G, G): option g', after option g
+    going = ~out["finished"] & ~out["failed"] & ~out["skipped"]
+    nxt = out["next"][going]  # next tile's option-frame states, (m, 4)
+    expected = library.sets["S"].true_costs_all_goals(nxt)
+    assert torch.allclose(onward[going], expected, atol=1e-4)
+    corners = library.sets["S"].grid.locate(nxt)
+    polluted = (library.sets["S"].q.index_select(1, corners.index.reshape(-1)).view(3, len(nxt), -1, 9)
+                * corners.weight.float().view(1, len(nxt), -1, 1)).sum(2).amin(-1).t()
+    assert float((polluted - expected).abs().max()) > 4.0  # the pseudo-reward (5 a block) shows somewhere
+
+
+@pytest.mark.parametrize("tiles", ["SSLSSRSS", "SRSLSSSL"])
+def test_algorithm1_learns_the_completion_values_the_dp_computes(tiles):
+    """Broken on purpose by making Algorithm 1's completion update a no-op: its values then stay at 0 and its
+    prediction from the start is a few steps, not the lap. On small tracks its prediction from the start and its
+    lap agree with the DP's on the same library."""
+    *_, dp_lap, dp_predicted = learned(tiles, "dp")
+    *_, a1_lap, a1_predicted = learned(tiles, "qlearning")
+    assert a1_lap.finished and dp_lap.finished
+    assert abs(a1_predicted - dp_predicted) <= 0.1 * dp_predicted, (a1_predicted, dp_predicted)
+    assert abs(a1_lap.steps - dp_lap.steps) <= max(2, math.ceil(0.05 * dp_lap.steps)), (a1_lap.steps, dp_lap.steps)
+
+
+def test_algorithm1_and_the_dp_agree_on_a_small_closed_track():
+    tiles = "SSLSSLSSLSSL"
+    track, *_, dp_lap, _ = learned(tiles, "dp")
+    assert track.closed
+    *_, a1_lap, _ = learned(tiles, "qlearning")
+    assert a1_lap.finished and abs(a1_lap.steps - dp_lap.steps) <= 2, (a1_lap.steps, dp_lap.steps)
