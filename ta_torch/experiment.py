@@ -74,16 +74,27 @@ def _instantiate(cfg: DictConfig, group: str, choices: str):
 def _tiles(cfg: DictConfig) -> str:
     try:
         return cfg.track.tiles
-    except InterpolationResolutionError as err:  # a standard track's tiles read from an unknown track.name
-        raise ConfigError(f"track.tiles: {err.__cause__ or err}".splitlines()[0]) from None
+    except InterpolationResolutionError as err:  # a resolver's error: an unknown track.name, a random track's keys
+        cause = err
+        while cause is not None and not isinstance(cause, UserError):
+            cause = cause.__cause__ or cause.__context__
+        message = str(cause) if cause is not None else str(err).split("resolving interpolation: ", 1)[-1]
+        raise ConfigError(f"track.tiles: {message}".splitlines()[0]) from None
+
+
+def _track_name(t: DictConfig, tiles: str) -> str:
+    """The standard name when the tiles are that track's, a random track's name (``conf/track/random.yaml``), else
+    the tile string."""
+    if STANDARD_TRACKS.get(t.name) == tiles or "n_tiles" in t:
+        return t.name
+    return tiles
 
 
 def plan(cfg: DictConfig) -> Plan:
     """Validate the config and build the run's objects (no learning yet)."""
     t = cfg.track
     tiles = _tiles(cfg)
-    name = t.name if STANDARD_TRACKS.get(t.name) == tiles else tiles
-    track = make_track(tiles, tuple(t.start), t.closed, name=name)
+    track = make_track(tiles, tuple(t.start), t.closed, name=_track_name(t, tiles))
     spacing = GridSpacing(**cfg.grid)
     pseudo = PseudoReward(**cfg.pseudo_reward)
     partition = _instantiate(cfg, "partition", "paper, single, or partition.n_u=.. n_h=.. n_v=..")
@@ -96,13 +107,43 @@ def plan(cfg: DictConfig) -> Plan:
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:
         check_positive_int("threads", cfg.threads)
-    library_path = None
-    if stages.hrl:
-        meta = defining_metadata(spacing, partition, pseudo, low_level.describe())
-        library_path = Path(cfg.library.path) if cfg.library.path else Path(cfg.library.dir) / library_name(meta)
+    library_path = _library_path(cfg, spacing, partition, pseudo, low_level) if stages.hrl else None
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
                  learner=low_level, abstract=abstract, hrl_track=track)
     return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
+
+
+def _library_path(cfg: DictConfig, spacing: GridSpacing, partition: Partition, pseudo: PseudoReward,
+                  low_level) -> Path:
+    """``library.path``, or the file in ``library.dir`` named by a hash of what defines the library."""
+    if cfg.library.path:
+        return Path(cfg.library.path)
+    return Path(cfg.library.dir) / library_name(defining_metadata(spacing, partition, pseudo, low_level.describe()))
+
+
+@dataclass(frozen=True)
+class LibraryNeed:
+    """What a job's HRL stage reads that other jobs may share: its option library file and the settings of the
+    stored option model its abstract learner reads (None: it reads none)."""
+
+    library_path: Path
+    model_settings: object | None
+
+
+def library_need(cfg: DictConfig) -> LibraryNeed | None:
+    """The ``LibraryNeed`` of a job's config, None when its HRL stage is off; cheap (the track is not built).
+
+    Jobs whose needs are equal share the library (and the option model): the file name is a hash of everything that
+    defines the library, so a key that does not change it (value iteration's library has no seed) leaves it shared.
+    """
+    if not cfg.stages.hrl:
+        return None
+    spacing = GridSpacing(**cfg.grid)
+    pseudo = PseudoReward(**cfg.pseudo_reward)
+    partition = _instantiate(cfg, "partition", "paper, single, or partition.n_u=.. n_h=.. n_v=..")
+    low_level = _instantiate(cfg, "low_level", "value_iteration, qlearning")
+    abstract = _instantiate(cfg, "abstract", "qlearning, dp")
+    return LibraryNeed(_library_path(cfg, spacing, partition, pseudo, low_level), abstract.model_settings)
 
 
 def _timed(fn):
@@ -193,6 +234,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
                     "wall_s": library.stats.get("wall_s"), "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
+        "decisions": controller.decisions().to_json(),
     }
 
 
@@ -227,7 +269,8 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
 
             laps = {stage: json.loads((out_dir / "trajectories" / f"{stage}.json").read_text())
                     for stage in ("flat", "hrl") if stage in results}
-            for name, fig in save_figures(p.track, laps, out_dir).items():
+            decisions = results["hrl"]["decisions"] if "hrl" in results else None
+            for name, fig in save_figures(p.track, laps, out_dir, decisions).items():
                 board.figure(f"figures/{name}", fig)
         results["config"] = OmegaConf.to_container(cfg, resolve=True)
         board.final(results)

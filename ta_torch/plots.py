@@ -1,5 +1,5 @@
-"""Figures: the track decomposed into regions (the paper's Figure 1), greedy laps over it (Figure 2), and the
-coarseness sweep's curves.
+"""Figures: the track decomposed into regions (the paper's Figure 1), greedy laps over it (Figure 2), the HRL lap's
+options per tile (predicted against realised steps), and the sweeps' figures (with error bars over seeds).
 
 Figures are plain ``matplotlib.figure.Figure`` objects drawn on the Agg canvas: no pyplot state, no display, safe
 in Hydra's joblib workers. Every axis over the track has an equal aspect, so a metre is a metre both ways.
@@ -161,47 +161,137 @@ def _track_figure(track: Track) -> Figure:
     return fig
 
 
-def save_figures(track: Track, trajectories: dict[str, dict], out_dir: Path | str) -> dict[str, Figure]:
-    """Write ``figures/regions.png`` and ``figures/laps.png`` under ``out_dir``.
+def steps_per_tile(lap: dict, n_tiles: int) -> list[int]:
+    """Steps a trajectory (SPEC section 6) spent in each tile: the actions taken from a state in that tile."""
+    counts = [0] * n_tiles
+    for state in lap["states"][:-1]:
+        counts[int(state[4])] += 1
+    return counts
+
+
+def options_figure(track: Track, decisions: dict, laps: dict[str, dict] | None = None) -> Figure:
+    """The HRL lap's options per tile: each chosen option's predicted steps (its true cost ``V_g(f_k(s))`` where it
+    was chosen) against the steps it then took, cut-offs marked; below, the realised minus the predicted steps of
+    each tile and, with a flat lap, the HRL lap's steps in each tile minus the flat lap's.
+
+    Args:
+        track: the run's track.
+        decisions: ``results.json``'s ``hrl.decisions`` (``policy.Decisions.to_json``); only car 0's are drawn.
+        laps: policy name -> trajectory JSON, for the flat lap's steps per tile (optional).
+    """
+    rows = [dict(zip(decisions, values, strict=True)) for values in zip(*decisions.values(), strict=True)]
+    rows = [r for r in rows if r["car"] == 0]
+    fig = Figure(figsize=(max(8.0, 0.18 * track.n_tiles + 4), 6.5), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    order_in_tile: dict[int, int] = {}
+    xs = []
+    for r in rows:  # a re-decision after a cut-off sits a little right of its tile's first decision
+        n = order_in_tile.get(r["tile"], 0)
+        order_in_tile[r["tile"]] = n + 1
+        xs.append(r["tile"] + 0.3 * n)
+    realised = [r["steps"] for r in rows]
+    # predictions far above every realised option (capped or unreachable values) would flatten the rest: they are
+    # drawn at the top edge, labelled with their value
+    ceiling = max([10.0, *(2.0 * v for v in realised)])
+    top.bar(xs, realised, width=0.28, color=LAP_COLOURS["hrl"], alpha=0.45, label="realised steps")
+    top.plot(xs, [min(r["predicted_steps"], ceiling) for r in rows], "o", color="black", markersize=4,
+             fillstyle="none", label="predicted: V_g(f_k(s)) when chosen")
+    for x, r in zip(xs, rows, strict=True):
+        if r["predicted_steps"] > ceiling:
+            top.annotate(f"{r['predicted_steps']:.0f}", (x, ceiling), textcoords="offset points", xytext=(0, -10),
+                         ha="center", fontsize=6)
+    top.set_ylim(0, ceiling * 1.05)
+    cut = [(x, r["steps"]) for x, r in zip(xs, rows, strict=True) if r["cut_off"]]
+    if cut:
+        top.plot([c[0] for c in cut], [c[1] for c in cut], "x", color="tab:red", markersize=8, label="cut off")
+    top.set_ylabel("steps of the option")
+    lap = "finished" if (laps or {}).get("hrl", {}).get("finished", True) else "not finished"
+    top.set_title(f"{track.name}: the HRL lap's options, predicted against realised steps ({len(rows)} decisions, "
+                  f"lap {lap})")
+    top.legend(fontsize=7, loc="upper right")
+    per_tile = [0.0] * track.n_tiles
+    for r in rows:
+        per_tile[r["tile"]] += r["steps"] - r["predicted_steps"]
+    floor = -ceiling
+    bottom.bar(range(track.n_tiles), [max(v, floor) for v in per_tile], width=0.6, color="0.5",
+               label=f"realised - predicted, per tile (clipped at {floor:.0f})")
+    if laps and "flat" in laps and "hrl" in laps:
+        flat, hrl = steps_per_tile(laps["flat"], track.n_tiles), steps_per_tile(laps["hrl"], track.n_tiles)
+        bottom.plot(range(track.n_tiles), [h - f for h, f in zip(hrl, flat, strict=True)], ".-",
+                    color=LAP_COLOURS["flat"], label="HRL - flat lap steps, per tile")
+    bottom.axhline(0, color="black", linewidth=0.6)
+    bottom.set_xlabel("tile")
+    bottom.set_ylabel("extra steps")
+    bottom.legend(fontsize=7, loc="upper right")
+    ticks = range(0, track.n_tiles, max(1, track.n_tiles // 27))
+    bottom.set_xticks(list(ticks), [f"{k}{track.tiles[k]}" for k in ticks], fontsize=7)
+    for ax in (top, bottom):
+        ax.grid(True, linewidth=0.3, alpha=0.5)
+    return fig
+
+
+def save_figures(track: Track, trajectories: dict[str, dict], out_dir: Path | str,
+                 decisions: dict | None = None) -> dict[str, Figure]:
+    """Write ``figures/regions.png``, ``figures/laps.png`` and, given the HRL lap's decisions, ``figures/options.png``
+    under ``out_dir``.
 
     Args:
         track: the run's track.
         trajectories: policy name -> trajectory JSON (may be empty: the laps figure then shows the track only).
         out_dir: the run's output directory.
+        decisions: ``hrl.decisions`` of results.json (``options_figure``), or None.
 
     Returns:
-        ``{"regions": Figure, "laps": Figure}``, for TensorBoard.
+        ``{"regions": Figure, "laps": Figure}`` and ``"options"`` with decisions, for TensorBoard.
     """
     folder = Path(out_dir) / "figures"
     folder.mkdir(parents=True, exist_ok=True)
     figures = {"regions": _track_figure(track), "laps": _track_figure(track)}
     plot_regions(track, figures["regions"].add_subplot())
     plot_laps(track, trajectories, figures["laps"].add_subplot())
+    if decisions is not None:
+        figures["options"] = options_figure(track, decisions, trajectories)
     for name, fig in figures.items():
         fig.savefig(folder / f"{name}.png")
     return figures
 
 
+METHOD_COLOURS = {"dp": "tab:blue", "dp_simulated": "tab:green", "qlearning": "tab:purple"}
+
+
+def _method_colour(method: str, k: int) -> str:
+    return METHOD_COLOURS.get(method, f"C{3 + k}")
+
+
 def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
-    """The coarseness sweep: HRL lap steps and learning time against the number of goal sets, saved as PNG.
+    """The coarseness sweep: HRL lap steps and learning time against the number of goal sets, saved as PNG, one
+    line per abstract learner; error bars of one sd where a row has several seeds.
 
     Args:
-        rows: one dict per partition with ``goal_sets``, ``hrl_steps`` (None: not finished), ``flat_steps``
-            (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; an optional ``partition``
-            name labels each point.
+        rows: one dict per partition (and learner) with ``goal_sets``, ``hrl_steps`` (None: not finished),
+            ``flat_steps`` (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; optional:
+            ``partition`` (labels each point), ``method`` (one line per method), and ``<key>_sd`` for
+            ``hrl_steps``, ``library_cpu_s`` and ``abstract_cpu_s`` (error bars).
         path: the PNG to write.
     """
     rows = sorted((r for r in rows if r.get("goal_sets")), key=lambda r: r["goal_sets"])
     fig = Figure(figsize=(10, 4), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     ax_steps, ax_time = fig.subplots(1, 2)
-    done = [r for r in rows if r["hrl_steps"] is not None]
-    ax_steps.plot([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done], "o-", color=LAP_COLOURS["hrl"],
-                  label="HRL lap")
-    for r in done:
-        if "partition" in r:
-            ax_steps.annotate(r["partition"], (r["goal_sets"], r["hrl_steps"]), textcoords="offset points",
-                              xytext=(4, 4), fontsize=7)
+    methods = list(dict.fromkeys(r.get("method", "dp") for r in rows))
+    for k, method in enumerate(methods):
+        mine = [r for r in rows if r.get("method", "dp") == method]
+        done = [r for r in mine if r["hrl_steps"] is not None]
+        label = "HRL lap" if len(methods) == 1 else f"HRL lap ({method})"
+        colour = LAP_COLOURS["hrl"] if len(methods) == 1 else _method_colour(method, k)
+        ax_steps.errorbar([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done],
+                          yerr=[r.get("hrl_steps_sd") or 0.0 for r in done], fmt="o-", color=colour, capsize=3,
+                          label=label)
+        for r in done:
+            if "partition" in r:
+                ax_steps.annotate(r["partition"], (r["goal_sets"], r["hrl_steps"]), textcoords="offset points",
+                                  xytext=(4, 4), fontsize=7)
     failed = [r for r in rows if r["hrl_steps"] is None]
     for r in failed:
         ax_steps.axvline(r["goal_sets"], color="tab:red", linestyle=":", linewidth=1)
@@ -213,15 +303,17 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
     ax_steps.set_xscale("log")
     ax_steps.set_xlabel("goal sets per region")
     ax_steps.set_ylabel("lap steps")
-    ax_steps.set_title("lap length")
+    ax_steps.set_title("lap length" + (" (error bars: 1 sd over seeds)" if any(r.get("hrl_steps_sd") for r in rows)
+                                       else ""))
     ax_steps.legend(fontsize=8)
-    goal_sets = [r["goal_sets"] for r in rows]
-    ticks = sorted(set(goal_sets))
+    ticks = sorted({r["goal_sets"] for r in rows})
     for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
                                ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
-        pts = [(g, r[key]) for g, r in zip(goal_sets, rows, strict=True) if r.get(key) is not None and r[key] > 0]
+        pts = [r for r in rows if r.get(key) is not None and r[key] > 0]
         if pts:
-            ax_time.plot([p[0] for p in pts], [p[1] for p in pts], "o-", color=colour, label=label)
+            ax_time.errorbar([r["goal_sets"] for r in pts], [r[key] for r in pts],
+                             yerr=[r.get(f"{key}_sd") or 0.0 for r in pts], fmt="o-", color=colour, capsize=3,
+                             label=label)
     ax_time.set_xscale("log")
     ax_time.set_yscale("log")
     ax_time.set_xlabel("goal sets per region")
@@ -232,6 +324,95 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
         ax.set_xticks(ticks, [str(g) for g in ticks])
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, linewidth=0.3, alpha=0.5)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return fig
+
+
+def _mean_sd(s) -> tuple[float | None, float]:
+    """A ``report.Stat``'s mean and sd (0 when it has under two values)."""
+    return s.mean, s.sd or 0.0
+
+
+def learners_figure(groups: list[dict], path: Path | str, labels: dict[str, str] | None = None) -> Figure:
+    """Regret and speed-up per track, one bar per abstract learner, error bars of one sd over seeds.
+
+    Args:
+        groups: one dict per (track, learner): ``track``, ``method``, and ``regret``, ``speedup`` as
+            ``report.Stat`` (``mean``, ``sd``; a mean of None, e.g. no lap finished, draws no bar).
+        path: the PNG to write.
+        labels: method -> label for the legend.
+    """
+    labels = labels or {}
+    tracks = list(dict.fromkeys(g["track"] for g in groups))
+    methods = list(dict.fromkeys(g["method"] for g in groups))
+    fig = Figure(figsize=(max(8.0, 1.6 * len(tracks) + 3), 4.2), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_regret, ax_speed = fig.subplots(1, 2)
+    width = 0.8 / max(1, len(methods))
+    for k, method in enumerate(methods):
+        colour = _method_colour(method, k)
+        for ax, key, scale in ((ax_regret, "regret", 100.0), (ax_speed, "speedup", 1.0)):
+            xs, ys, es = [], [], []
+            for g in groups:
+                mean, sd = _mean_sd(g[key])
+                if g["method"] == method and mean is not None:
+                    xs.append(tracks.index(g["track"]) + (k - (len(methods) - 1) / 2) * width)
+                    ys.append(mean * scale)
+                    es.append(sd * scale)
+            ax.bar(xs, ys, width=width, yerr=es, capsize=3, color=colour, label=labels.get(method, method))
+    short = [t if len(t) <= 12 else f"{t[:10]}.." for t in tracks]
+    for ax, label in ((ax_regret, "regret (%)"), (ax_speed, "speed-up (flat CPU / abstract CPU)")):
+        ax.set_xticks(range(len(tracks)), short, fontsize=8, rotation=0 if len(tracks) <= 6 else 45)
+        ax.set_ylabel(label)
+        ax.grid(True, axis="y", linewidth=0.3, alpha=0.5)
+    ax_speed.set_yscale("log")
+    ax_regret.set_title("regret against the flat baseline")
+    ax_speed.set_title("speed-up")
+    ax_regret.legend(fontsize=7)
+    fig.suptitle("mean over seeds; error bars: 1 sd", fontsize=8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return fig
+
+
+def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[str, str] | None = None) -> Figure:
+    """The random-track benchmark: regret and speed-up against the number of tiles, one series per abstract learner,
+    error bars of one sd over seeds; laps that did not finish (on some seed) are marked.
+
+    Args:
+        tracks: one dict per (track, learner): ``n_tiles``, ``method``, ``finished`` (every seed), and ``regret``,
+            ``speedup`` as ``report.Stat``.
+        path: the PNG to write.
+        labels: method -> label for the legend.
+    """
+    labels = labels or {}
+    fig = Figure(figsize=(11, 4.2), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_regret, ax_speed = fig.subplots(1, 2)
+    methods = list(dict.fromkeys(t["method"] for t in tracks))
+    for k, method in enumerate(methods):
+        colour = _method_colour(method, k)
+        mine = [t for t in tracks if t["method"] == method]
+        for ax, key, scale in ((ax_regret, "regret", 100.0), (ax_speed, "speedup", 1.0)):
+            pts = [(t["n_tiles"] + 0.6 * (k - (len(methods) - 1) / 2), *_mean_sd(t[key]), t["finished"])
+                   for t in mine if t[key].mean is not None]
+            ax.errorbar([p[0] for p in pts], [p[1] * scale for p in pts], yerr=[p[2] * scale for p in pts], fmt="o",
+                        color=colour, capsize=3, label=labels.get(method, method), markersize=4)
+            bad = [p for p in pts if not p[3]]
+            if bad:
+                ax.plot([p[0] for p in bad], [p[1] * scale for p in bad], "x", color="tab:red", markersize=8)
+    ax_regret.plot([], [], "x", color="tab:red", label="a seed's lap not finished")
+    ax_speed.set_yscale("log")
+    ax_regret.set_ylabel("regret (%)")
+    ax_speed.set_ylabel("speed-up (flat CPU / abstract CPU)")
+    for ax in (ax_regret, ax_speed):
+        ax.set_xlabel("tiles")
+        ax.grid(True, linewidth=0.3, alpha=0.5)
+    ax_regret.legend(fontsize=7)
+    fig.suptitle("random tracks: mean over seeds per track; error bars: 1 sd", fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

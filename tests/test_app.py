@@ -55,6 +55,9 @@ def test_end_to_end_run_writes_results_and_trajectories_that_replay(tmp_path):
         (on_disk["hrl"]["steps"] - on_disk["flat"]["steps"]) / on_disk["hrl"]["steps"])
     assert on_disk["speedup"] > 0
     assert on_disk["config"]["track"]["tiles"] == "SSLSSR"
+    decisions = on_disk["hrl"]["decisions"]  # every option choice, with its prediction and the steps it took
+    assert sum(decisions["steps"]) == on_disk["hrl"]["steps"] and decisions["tile"][0] == 0
+    assert set(decisions["tile"]) == set(range(6)) and len(decisions["predicted_steps"]) == len(decisions["tile"])
     assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
 
 
@@ -73,3 +76,11 @@ def test_transfer_reuses_the_library_without_relearning(tmp_path):
     assert second["hrl"]["library"]["loaded"] is True
     assert second["hrl"]["library"]["path"] == first["hrl"]["library"]["path"]
     assert second["hrl"]["finished"]
+
+
+@pytest.mark.parametrize("method", sorted(p.stem for p in (Path(CONF_DIR) / "method").glob("*.yaml")))
+def test_every_method_composes_and_plans(method):
+    cfg = _cfg([f"+method={method}"])
+    p = plan(cfg)
+    assert (cfg.stages.flat, cfg.stages.hrl) == ((True, False) if method == "flat" else (False, True))
+    assert (p.abstract is None) == (method == "flat")

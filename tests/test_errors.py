@@ -42,6 +42,11 @@ BAD_CONFIGS = [
     case("track.closed=true", ValueError,
          r"track 'SSSLSSSS' is declared closed but its last exit pose .* set track\.closed=false or fix the tiles"),
     case("track.start=[0,0,5]", ValueError, r"track\.start heading must be a multiple of 10 degrees; got 5"),
+    case(["track=random", "track.n_tiles=0"], ValueError,
+         r"^track\.tiles: track\.n_tiles must be a whole number from 1 to 100; got 0$"),
+    case(["track=random", "track.n_tiles=13", "track.closed=true"], ValueError,
+         r"track\.closed=true: no closed track has 13 tiles \(a lap has an even number of tiles, 4 or more\)"),
+    case(["track=random", "track.seed=x"], ValueError, r"track\.seed must be a whole number; got 'x'"),
     # partition
     case("partition.n_u=0", ValueError, r"partition\.n_u must be a positive integer \(1, 2, \.\.\.\); got 0"),
     case("partition.n_v=-1", ValueError, r"partition\.n_v must be a positive integer \(1, 2, \.\.\.\); got -1"),

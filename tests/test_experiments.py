@@ -1,12 +1,15 @@
-"""Experiments (``conf/experiment/*.yaml``), real sweeps through the joblib launcher, and the sweep reports.
+"""Experiments (``conf/experiment/*.yaml``), the warm-up, real sweeps through the joblib launcher, and the reports.
 
-Every experiment composes and every job of its sweep plans; two tiny real multiruns go through Hydra's joblib
-launcher in a subprocess (one plain, one through ``+experiment=transfer`` with its callbacks); the report is
-checked on them and on hand-written results (laps not finished, stages off, the paper's numbers).
+Every experiment composes and every job of its sweep plans; the warm-up learns what two or more jobs share, decided
+from the jobs' own library files (a seed sweep of value iteration shares one, of Q-learning one per seed); tiny real
+multiruns go through Hydra's joblib launcher in a subprocess (a plain one, and ``seeds``, ``paper_method`` and
+``transfer_random`` with their callbacks); the report is checked on them and on hand-written results (seeds, laps
+not finished, borrowed baselines, the learners side by side, the paper's numbers, the benchmark's summary).
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import subprocess
@@ -20,12 +23,16 @@ from hydra.utils import instantiate
 import ta_torch.app
 import ta_torch.memory
 from ta_torch.app import plan
-from ta_torch.callbacks import LibraryWarmup, SweepReport, swept_keys
-from ta_torch.report import load_jobs, main, write_report
-from ta_torch.track import STANDARD_TRACKS
+from ta_torch.callbacks import LibraryWarmup, SweepReport, job_configs, sweep_jobs, swept_keys
+from ta_torch.experiment import library_need
+from ta_torch.report import load_jobs, main, percentile, write_report
+from ta_torch.track import STANDARD_TRACKS, closes
 
 EXPERIMENTS = sorted(p.stem for p in (Path(ta_torch.app.CONF_DIR) / "experiment").glob("*.yaml"))
 TINY = ["partition=single", "grid.dx=0.25", "grid.dy=0.25", "threads=1", "tensorboard=false", "figures=false"]
+COARSE = [*TINY, "grid.dx=0.5", "grid.dy=0.5"]  # the coarsest grid: plumbing, not lap quality
+TINY_QLEARNING = ["low_level.n_cars=128", "low_level.steps_per_tile=10", "low_level.n_steps=20",
+                  "abstract.n_cars=64", "abstract.n_steps=200"]
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +66,8 @@ def _csv(path: Path) -> list[dict]:
 # ---- the experiment configs ----
 
 def test_every_experiment_file_holds_only_global_overrides():
-    assert set(EXPERIMENTS) == {"paper_tables", "coarseness", "transfer"}
+    assert set(EXPERIMENTS) == {"paper_tables", "seeds", "paper_method", "coarseness", "transfer", "transfer_random",
+                                "tune_random"}
     for name in EXPERIMENTS:
         text = (Path(ta_torch.app.CONF_DIR) / "experiment" / f"{name}.yaml").read_text()
         assert text.startswith("# @package _global_\n"), name
@@ -72,22 +80,57 @@ def test_experiment_composes_and_every_job_plans(compose, name):
     assert cfg.hydra.launcher._target_.endswith("JoblibLauncher") and cfg.hydra.launcher.n_jobs == 2
     callbacks = {key: instantiate(node) for key, node in cfg.hydra.callbacks.items()}
     assert isinstance(callbacks["report"], SweepReport)
-    params = dict(cfg.hydra.sweeper.params)
-    assert len(params) == 1
-    (key, values), = params.items()
-    for value in values.split(","):  # each job of the sweep composes and passes plan()
-        job = compose([f"+experiment={name}", f"{key}={value}"], hydra_config=False)
+    jobs = job_configs(cfg)
+    assert len(jobs) == len(sweep_jobs(cfg)) > 1
+    for job in jobs:  # each job of the sweep composes and passes plan()
         p = plan(job)
-        assert p.library_path is not None
+        assert (p.library_path is not None) == bool(job.stages.hrl)
 
 
-def test_paper_tables_sweeps_m1_to_m4_with_the_papers_setup(compose):
+def test_methods_run_the_flat_baseline_apart_from_each_abstract_learner(compose):
+    stages, learners = {}, {}
+    for method in ("flat", "dp", "dp_simulated", "qlearning"):
+        cfg = compose(["+experiment=paper_tables", f"method={method}"], hydra_config=False)
+        stages[method] = (cfg.stages.flat, cfg.stages.hrl)
+        learners[method] = (cfg.abstract._target_.rsplit(".", 1)[-1], cfg.abstract.get("precompute"))
+    assert stages == {"flat": (True, False), "dp": (False, True), "dp_simulated": (False, True),
+                      "qlearning": (False, True)}
+    assert learners["dp"] == ("AbstractDP", True) and learners["dp_simulated"] == ("AbstractDP", False)
+    assert learners["qlearning"][0] == "AbstractQLearning"
+    assert compose(["+experiment=paper_tables", "method=dp", "abstract=qlearning"],  # the command line wins
+                   hydra_config=False).abstract._target_.endswith("AbstractQLearning")
+
+
+def test_paper_tables_and_seeds_sweep_m1_to_m4_with_every_abstract_learner(compose):
     cfg = compose(["+experiment=paper_tables"])
-    assert cfg.hydra.sweeper.params.track == "m1,m2,m3,m4"
+    params = dict(cfg.hydra.sweeper.params)
+    assert params == {"track": "m1,m2,m3,m4", "method": "flat,dp,dp_simulated,qlearning"}
     assert (cfg.partition.n_u, cfg.partition.n_h, cfg.partition.n_v) == (5, 5, 4)
-    assert cfg.low_level._target_.endswith("ValueIteration") and cfg.abstract._target_.endswith("AbstractDP")
-    assert cfg.stages.flat and cfg.stages.hrl and cfg.hydra.callbacks.report.kind == "tables"
-    assert swept_keys(cfg) == {"track"}
+    assert cfg.low_level._target_.endswith("ValueIteration") and cfg.hydra.callbacks.report.kind == "tables"
+    assert swept_keys(cfg) == {"track", "method"}
+    seeds = compose(["+experiment=seeds"])
+    assert dict(seeds.hydra.sweeper.params) == {**params, "seed": "0,1,2,3,4"}
+    assert seeds.hydra.callbacks.report.kind == "tables" and "seeds" in seeds.hydra.sweep.dir
+    jobs = job_configs(seeds)
+    assert len(jobs) == 80 and sorted({j.seed for j in jobs}) == [0, 1, 2, 3, 4]
+    needs = {library_need(j) for j in jobs} - {None}  # value iteration has no seed: one library for all 5 seeds
+    assert len({n.library_path for n in needs}) == 1
+    assert len({n.model_settings for n in needs if n.model_settings is not None}) == 1
+
+
+def test_paper_method_is_qlearning_everywhere_and_its_library_depends_on_the_seed(compose):
+    cfg = compose(["+experiment=paper_method"])
+    assert dict(cfg.hydra.sweeper.params) == {"track": "m1,m2,m3,m4", "method": "flat,qlearning"}
+    assert cfg.hydra.callbacks.report.kind == "paper_method" and "library" in cfg.hydra.callbacks
+    jobs = job_configs(cfg)
+    assert all(j.low_level._target_.endswith("QLearning") and j.abstract._target_.endswith("AbstractQLearning")
+               for j in jobs)
+    assert len({library_need(j).library_path for j in jobs if j.stages.hrl}) == 1  # reused by the 4 tracks
+    seeded = {library_need(compose(["+experiment=paper_method", "method=qlearning", f"seed={s}"], False))
+              for s in (0, 1)}
+    assert len(seeded) == 2  # Q-learning's library is learned per seed
+    tiny = compose(["+experiment=paper_method", "method=flat", *TINY_QLEARNING], hydra_config=False)
+    assert tiny.abstract.n_steps == 200  # the flat job composes Algorithm 1 too, so its overrides apply
 
 
 def test_coarseness_partitions_and_overrides(compose):
@@ -107,9 +150,37 @@ def test_transfer_sweeps_standard_and_own_tracks_over_one_library(compose):
     cfg = compose(["+experiment=transfer"])
     tiles = cfg.hydra.sweeper.params["track.tiles"].split(",")
     assert set(STANDARD_TRACKS.values()) <= set(tiles) and len(tiles) > 4
-    libraries = {plan(compose(["+experiment=transfer", f"track.tiles={t}"], hydra_config=False)).library_path
-                 for t in tiles}
+    assert cfg.hydra.sweeper.params.method == "flat,dp,dp_simulated,qlearning"
+    libraries = {plan(compose(["+experiment=transfer", f"track.tiles={t}", "method=dp"], hydra_config=False)
+                      ).library_path for t in tiles}
     assert len(libraries) == 1  # every track reuses one option library
+
+
+def _random_tracks(compose, name: str) -> dict[tuple[int, int], str]:
+    jobs = job_configs(compose([f"+experiment={name}", "method=flat"]))
+    return {(j.track.n_tiles, j.track.seed): j.track.tiles for j in jobs}
+
+
+def test_transfer_random_draws_20_fixed_tracks_disjoint_from_the_tuning_set(compose):
+    bench, tune = _random_tracks(compose, "transfer_random"), _random_tracks(compose, "tune_random")
+    assert len(bench) == 20 and len(set(bench.values())) == 20 and len(tune) == 10
+    assert {n for n, _ in bench} == {10, 24, 40, 50, 60} and sum(n >= 40 for n, _ in bench) == 12
+    assert not {s for _, s in bench} & {s for _, s in tune}  # tuning never sees a benchmark seed
+    assert not {n for n, _ in bench} & {n for n, _ in tune}  # nor a benchmark length: no track can be in both
+    assert sum(n >= 40 for n, _ in tune) == 6
+    assert {closes(t) for t in bench.values()} == {True, False}  # laps and courses
+    assert _random_tracks(compose, "transfer_random") == bench  # reproducible
+    cfg = compose(["+experiment=transfer_random"])
+    assert cfg.hydra.callbacks.report.kind == "transfer_random"
+    needs = {library_need(j) for j in job_configs(cfg)} - {None}
+    assert len({n.library_path for n in needs}) == 1  # the default library, shared
+
+
+def test_random_track_config_resolves_its_tiles(compose):
+    cfg = compose(["track=random", "track.n_tiles=12", "track.seed=3"], hydra_config=False)
+    p = plan(cfg)
+    assert p.track.name == "random_12_3" and p.track.n_tiles == 12
+    assert cfg.track.tiles == ta_torch.track.random_tiles(12, 3)
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
@@ -120,13 +191,35 @@ def test_experiment_composes_for_slurm(compose, name):
     assert "library" not in cfg.hydra.callbacks and "report" in cfg.hydra.callbacks
 
 
-def test_library_warmup_is_skipped_when_the_sweep_varies_the_library(compose, tmp_path, caplog):
+# ---- the warm-up: what two or more jobs share is learned once, before them ----
+
+def test_library_warmup_is_skipped_when_each_job_needs_its_own_library(compose, tmp_path, caplog):
     cfg = compose(["+experiment=coarseness", f"library.dir={tmp_path}"])
     assert swept_keys(cfg) == {"partition"}
     caplog.set_level("INFO", logger="ta_torch.callbacks")
     LibraryWarmup().on_multirun_start(cfg)
-    assert "library warm-up skipped: the sweep varies partition" in caplog.text
+    assert "library warm-up skipped: each of the 4 libraries is read by one job only" in caplog.text
     assert not list(tmp_path.iterdir())
+
+
+def test_library_warmup_learns_one_library_for_every_seed_of_value_iteration(compose, tmp_path, caplog):
+    cfg = compose(["+experiment=seeds", "hydra.sweeper.params.track=m1", "hydra.sweeper.params.seed='0,1'",
+                   "hydra.sweeper.params.method='flat,dp,dp_simulated'", *COARSE, f"library.dir={tmp_path}"])
+    caplog.set_level("INFO", logger="ta_torch.callbacks")
+    LibraryWarmup().on_multirun_start(cfg)  # seed is swept, and the warm-up still runs
+    assert "4 with an HRL stage reading 1 libraries (1 shared)" in caplog.text
+    assert "learned" in caplog.text and "; 4 jobs load it" in caplog.text
+    assert "option model warm-up: built" in caplog.text and "2 jobs read it" in caplog.text
+    assert len(list(tmp_path.glob("*.safetensors"))) == 1
+
+
+def test_library_warmup_learns_one_qlearning_library_per_seed(compose, tmp_path, caplog):
+    cfg = compose(["+experiment=paper_method", "hydra.sweeper.params.track='m1,m2'",
+                   "+hydra.sweeper.params.seed='0,1'", *TINY, *TINY_QLEARNING, f"library.dir={tmp_path}"])
+    caplog.set_level("INFO", logger="ta_torch.callbacks")
+    LibraryWarmup().on_multirun_start(cfg)
+    assert "4 with an HRL stage reading 2 libraries (2 shared)" in caplog.text
+    assert caplog.text.count("; 2 jobs load it") == 2 and len(list(tmp_path.glob("*.safetensors"))) == 2
 
 
 # ---- real sweeps through the joblib launcher ----
@@ -143,41 +236,92 @@ def test_two_job_joblib_sweep_and_its_report(tmp_path):
 
     main([str(sweep)])  # auto: these are not the standard tracks -> transfer
     md = (sweep / "report_transfer.md").read_text()
-    assert "| SS | 2 |" in md and "| SSS | 3 |" in md
+    assert "| SS | 2 | DP, stored option model | 1 | 1/1 |" in md and "| SSS | 3 |" in md
     rows = _csv(sweep / "transfer.csv")
     assert [r["track"] for r in rows] == ["SS", "SSS"]
 
     main([str(sweep), "--kind", "tables"])
     t1, t2 = _csv(sweep / "table1_baseline.csv"), _csv(sweep / "table2_hrl.csv")
-    assert {r["track"]: r["steps"] for r in t1} == {j.track: str(j.results["flat"]["steps"]) for j in jobs}
+    assert {r["track"]: r["steps"] for r in t1} == {j.track: str(float(j.results["flat"]["steps"])) for j in jobs}
     assert {r["track"] for r in t2} == {"SS", "SSS"} and all(r["paper steps"] == "" for r in t2)
     md = (sweep / "report_tables.md").read_text()
     assert "Table 1" in md and "Table 2" in md
 
 
-def test_transfer_experiment_sweep_learns_one_library_and_reports_itself(tmp_path):
+def test_seeds_experiment_sweep_shares_one_library_and_reports_spread(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = _sweep(["+experiment=transfer", "track.tiles=SS,SSLS", "stages.flat=false", *TINY,
+    proc = _sweep(["+experiment=seeds", "track=m1", "seed=0,1", "method=flat,dp,dp_simulated", *COARSE,
                    f"library.dir={tmp_path / 'lib'}", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert "library warm-up: learned" in proc.stdout + proc.stderr
     jobs = load_jobs(sweep)
-    assert len(jobs) == 2 and all(j.results["hrl"]["library"]["loaded"] for j in jobs)  # learned once, before
-    assert all("flat" not in j.results for j in jobs)
+    assert len(jobs) == 6 and sorted({j.seed for j in jobs}) == [0, 1]
+    assert all(j.results["hrl"]["library"]["loaded"] for j in jobs if "hrl" in j.results)
+    assert len(list((tmp_path / "lib").glob("*.safetensors"))) == 1
+    md = (sweep / "report_tables.md").read_text()
+    assert "seeds 0,1" in md and "| m1 | value iteration | 2 (seeds 0,1) | 2/2 |" in md
+    assert "| m1 | DP, stored option model | 2 (seeds 0,1) | 2/2 |" in md
+    assert "| m1 | DP, options simulated per run | 2 (seeds 0,1) | 2/2 |" in md
+    assert "Not run in this sweep: Algorithm 1 (method=qlearning)" in md and "| not run | not run |" in md
+    learners, = _csv(sweep / "learners.csv")
+    dp, sim = (float(learners[f"speed-up ({m})"]) for m in ("DP, stored option model",
+                                                             "DP, options simulated per run"))
+    assert dp > 0 and sim > 0 and learners["speed-up (Algorithm 1)"] == ""
+    for job in _csv(sweep / "jobs.csv"):  # each HRL job borrowed the flat job of its own seed
+        if job["method"] != "flat":
+            assert f"seed={job['seed']}," in job["flat from"] and "method=flat" in job["flat from"]
+    assert (sweep / "learners.png").stat().st_size > 5_000
+
+
+def test_paper_method_sweep_compares_with_the_paper(tmp_path):
+    sweep = tmp_path / "sweep"
+    _sweep(["+experiment=paper_method", "track=m1", *TINY, *TINY_QLEARNING, f"library.dir={tmp_path / 'lib'}",
+            f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    jobs = load_jobs(sweep)
+    assert {j.method for j in jobs} == {"flat", "qlearning"} and {j.flat_learner for j in jobs} == {"Q-learning"}
+    md = (sweep / "report_paper_method.md").read_text()
+    assert "The paper's method against the paper" in md and "| m1 | Q-learning | 1 |" in md
+    row, = _csv(sweep / "paper_method.csv")
+    assert row["paper regret"] == "0.13" and row["paper speed-up"] == "10.0"
+    hrl, flat = (next(j for j in jobs if j.method == m).results for m in ("qlearning", "flat"))
+    assert float(row["speed-up"]) == pytest.approx(flat["flat"]["cpu_s"] / hrl["hrl"]["cpu_s"], rel=1e-3)
+    assert row["regret at most the paper's"].startswith(("yes", "no"))
+
+
+def test_transfer_random_sweep_learns_one_library_and_summarises(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = _sweep(["+experiment=transfer_random", "track.n_tiles=4,6", "track.seed=1", "track.closed=true",
+                   "method=flat,dp", *COARSE, f"library.dir={tmp_path / 'lib'}", f"hydra.sweep.dir={sweep}"],
+                  cwd=tmp_path)
+    assert "library warm-up: learned" in proc.stdout + proc.stderr
+    jobs = load_jobs(sweep)
+    assert len(jobs) == 4 and {j.track for j in jobs} == {"random_4_1", "random_6_1"}
+    assert all(j.results["hrl"]["library"]["loaded"] for j in jobs if j.method == "dp")  # learned once, before
     assert all("/" not in j.path.name for j in jobs) and all(j.path.parent == sweep for j in jobs)
-    md = (sweep / "report_transfer.md").read_text()  # written by the SweepReport callback
-    assert "Every job used one option library" in md and "| off |" in md
-    assert [r["library loaded"] for r in _csv(sweep / "transfer.csv")] == ["True", "True"]
+    md = (sweep / "report_transfer_random.md").read_text()
+    assert "| random_4_1 | 4 | lap | DP, stored option model |" in md
+    summary = {r["subset"]: r for r in _csv(sweep / "transfer_random_summary.csv")}
+    assert set(summary) == {"all"} and summary["all"]["tracks"] == "2"  # no track of 40 tiles here
+    regrets = [float(r["regret"]) for r in _csv(sweep / "transfer_random.csv") if r["regret"]]
+    if regrets:
+        assert float(summary["all"]["regret max"]) == pytest.approx(max(regrets), abs=1e-4)
+    assert (sweep / "transfer_random.png").stat().st_size > 5_000
 
 
 # ---- the report on hand-written results ----
 
-def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", **extra) -> None:
-    results = {"track": tiles, **extra, "config": {}}
+def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", seed=None, method="dp",
+         learner="ValueIteration", config=None, **extra) -> None:
+    """A results.json: ``flat``/``hrl`` are (steps or None, CPU s[, library CPU s[, model CPU s]])."""
+    cfg = {} if seed is None else {"seed": seed, "low_level": {"_target_": f"ta_torch.learners.{learner}",
+                                                               **({"seed": seed} if learner == "QLearning" else {})}}
+    results = {"track": tiles, **extra, "config": {**cfg, **(config or {})}}
     if flat is not None:
         results["flat"] = {"steps": flat[0], "finished": flat[0] is not None, "cpu_s": flat[1], "wall_s": flat[1]}
     if hrl is not None:
+        abstract = {"name": "qlearning"} if method == "qlearning" else {"name": "dp",
+                                                                         "precompute": method == "dp"}
         results["hrl"] = {"steps": hrl[0], "finished": hrl[0] is not None, "cpu_s": hrl[1], "wall_s": hrl[1],
-                          "partition": partition,
+                          "partition": partition, "abstract": abstract,
                           "library": {"path": "lib.safetensors", "loaded": True, "cpu_s": hrl[2]}}
         if len(hrl) > 3:
             results["hrl"]["option_model"] = {"built": [], "loaded": ["SS"], "cpu_s": hrl[3]}
@@ -193,16 +337,63 @@ def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_no
     _job(tmp_path, "2_track=m3", STANDARD_TRACKS["m3"], hrl=(130, 3.0, 50.0))  # flat stage off
     (tmp_path / "3_track=m4" / ".hydra").mkdir(parents=True)  # a job that failed
     md = write_report(tmp_path, "tables").read_text()
-    assert "| m1 | 20 | 10.0 | 10.0 | 20 | 600 |" in md
-    assert "| m2 | not finished | 30.0 | 30.0 | 75 | 3350 |" in md
-    assert "| m1 | 25 | 1.0 | 50.0 | 7.0 | True | 20% | 10.0x | 23 | 60.0 | 13% | 10.0x |" in md
-    assert "| m2 | not finished |" in md and "| m3 | 130 |" in md
+    assert "| m1 | ? | 1 | 1/1 | 20 | 10.0 | 10.0 | 20 | 600 |" in md
+    assert "| m2 | ? | 1 | 0/1 | not finished | 30.0 | 30.0 | 75 | 3350 |" in md
+    assert ("| m1 | DP, stored option model | 1 | 1/1 | 25 | 1.0 | 50.0 | 7.0 | True | 20% | 10.0x | 23 | 60.0 | "
+            "13% | 10.0x |") in md
+    assert "| m2 | DP, stored option model | 1 | 0/1 | not finished |" in md and "| 130 |" in md
     assert "| m4 |" not in md and "1 jobs have no results.json" in md and "3_track=m4" in md
+    assert "No flat result for m3" in md
     t1 = _csv(tmp_path / "table1_baseline.csv")
     assert [r["track"] for r in t1] == ["m1", "m2"] and t1[1]["steps"] == "not finished"
     t2 = {r["track"]: r for r in _csv(tmp_path / "table2_hrl.csv")}
     assert t2["m2"]["steps"] == "not finished" and t2["m2"]["regret"] == ""
     assert t2["m3"]["regret"] == "" and t2["m3"]["paper steps"] == "122"  # no flat baseline for m3 anywhere
+    assert {"steps sd", "steps min", "steps max", "regret sd"} <= set(t2["m1"])
+
+
+def test_seeds_are_aggregated_per_track_and_learner_with_their_spread(tmp_path):
+    m1 = STANDARD_TRACKS["m1"]
+    for seed, (hrl_steps, sim_steps, q_steps) in enumerate([(25, 26, 30), (26, 26, None), (27, 29, 28)]):
+        _job(tmp_path, f"{seed}_method=flat", m1, flat=(24, 6.0 + seed), seed=seed)
+        _job(tmp_path, f"{seed}_method=dp", m1, hrl=(hrl_steps, 0.2, 100.0, 30.0), seed=seed, method="dp")
+        _job(tmp_path, f"{seed}_method=dp_simulated", m1, hrl=(sim_steps, 2.0, 100.0), seed=seed,
+             method="dp_simulated")
+        _job(tmp_path, f"{seed}_method=qlearning", m1, hrl=(q_steps, 4.0, 100.0), seed=seed, method="qlearning")
+    md = write_report(tmp_path, "tables").read_text()
+    assert "| m1 | value iteration | 3 (seeds 0-2) | 3/3 | 24 | 7.0 ± 1.0 (6.0-8.0) |" in md
+    # steps 25, 26, 27: mean 26, sd 1; regrets 1/25, 2/26, 3/27; speed-ups 30, 35, 40
+    assert "| m1 | DP, stored option model | 3 (seeds 0-2) | 3/3 | 26.0 ± 1.0 (25-27) | 0.200 |" in md
+    assert "| 7.6% ± 3.6 (4.0-11.1%) | 35.0x ± 5.0 (30.0-40.0x) |" in md
+    assert "| m1 | Algorithm 1 | 3 (seeds 0-2) | 2/3 | 29.0 ± 1.4 (28-30) |" in md  # seed 1 did not finish
+    t2 = {r["abstract learner"]: r for r in _csv(tmp_path / "table2_hrl.csv")}
+    assert (t2["DP, stored option model"]["steps"], t2["DP, stored option model"]["steps sd"]) == ("26.0", "1.0")
+    assert t2["Algorithm 1"]["finished"] == "2/3" and t2["Algorithm 1"]["steps min"] == "28"
+    learners, = _csv(tmp_path / "learners.csv")
+    assert float(learners["speed-up (DP, stored option model)"]) == 35.0
+    assert float(learners["speed-up (DP, options simulated per run)"]) == 3.5
+    assert float(learners["speed-up (Algorithm 1)"]) == 1.75
+    assert float(learners["flat CPU s"]) == 7.0  # each seed's flat job counted once
+    assert (tmp_path / "learners.png").stat().st_size > 5_000
+    jobs = _csv(tmp_path / "jobs.csv")
+    assert len(jobs) == 12 and {j["flat from"] for j in jobs if j["seed"] == "2" and j["method"] != "flat"} == {
+        "2_method=flat"}
+
+
+def test_baselines_match_track_seed_grid_and_flat_learner(tmp_path):
+    m1 = STANDARD_TRACKS["m1"]
+    grid = {"grid": {"dx": 0.05}}
+    _job(tmp_path, "0_flat", m1, flat=(24, 10.0), seed=0, config=grid)
+    _job(tmp_path, "1_hrl", m1, hrl=(25, 1.0, 9.0), seed=1, config=grid)  # value iteration: lent across seeds
+    _job(tmp_path, "2_hrl", m1, hrl=(25, 1.0, 9.0), seed=0, config={"grid": {"dx": 0.25}})  # another grid
+    _job(tmp_path, "3_qflat", m1, flat=(26, 20.0), seed=0, learner="QLearning", config=grid)
+    _job(tmp_path, "4_qhrl", m1, hrl=(30, 2.0, 9.0), seed=1, learner="QLearning", config=grid)  # Q: never another seed
+    _job(tmp_path, "5_qhrl", m1, hrl=(30, 2.0, 9.0), seed=0, learner="QLearning", config=grid)
+    write_report(tmp_path, "transfer")
+    by_job = {j["job"]: j for j in _csv(tmp_path / "jobs.csv")}
+    assert by_job["1_hrl"]["flat from"] == "0_flat" and by_job["2_hrl"]["flat from"] == ""
+    assert by_job["4_qhrl"]["flat from"] == "" and by_job["5_qhrl"]["flat from"] == "3_qflat"
+    assert float(by_job["5_qhrl"]["speed-up"]) == 10.0
 
 
 def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_path):
@@ -211,9 +402,9 @@ def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_pat
     _job(tmp_path / "tables", "0_track=m3", tiles, flat=(100, 500.0))
     main([str(tmp_path / "hrl_only"), "--kind", "transfer", "--baseline", str(tmp_path / "tables")])
     row, = _csv(tmp_path / "hrl_only" / "transfer.csv")
-    assert row["regret"] == "0.2" and row["speed-up"] == "250.0" and row["flat steps"] == "100"
-    assert "use a flat baseline from another job or --baseline" in (tmp_path / "hrl_only" / "report_transfer.md"
-                                                                    ).read_text()
+    assert row["regret"] == "0.2" and row["speed-up"] == "250.0" and row["flat steps"] == "100.0"
+    assert "use the flat result of another job of the same track and seed (or --baseline)" in (
+        tmp_path / "hrl_only" / "report_transfer.md").read_text()
 
 
 def test_coarseness_report_sorts_by_goal_sets_and_plots(tmp_path):
@@ -224,9 +415,51 @@ def test_coarseness_report_sorts_by_goal_sets_and_plots(tmp_path):
     main([str(tmp_path)])  # auto: the partitions differ -> coarseness
     rows = _csv(tmp_path / "coarseness.csv")
     assert [(r["partition"], r["goal sets"], r["HRL steps"]) for r in rows] == [
-        ("1x1x1", "1", "not finished"), ("3x3x2", "18", "280"), ("7x7x4", "196", "262")]
+        ("1x1x1", "1", "not finished"), ("3x3x2", "18", "280.0"), ("7x7x4", "196", "262.0")]
     assert (tmp_path / "coarseness.png").stat().st_size > 5_000
     assert "![coarseness](coarseness.png)" in (tmp_path / "report_coarseness.md").read_text()
+
+
+def test_transfer_random_summary_reads_mean_p90_and_max_over_tracks(tmp_path):
+    tracks = {"A": (10, [0.02, 0.04]), "B": (40, [0.10, None]), "C": (50, [0.06, 0.08]), "D": (60, [None, None])}
+    for name, (n, regrets) in tracks.items():
+        tiles = "S" * n
+        config = {"track": {"name": f"random_{n}_{name}", "n_tiles": n, "seed": 1}}
+        for seed, r in enumerate(regrets):
+            hrl_steps = None if r is None else round(100 / (1 - r))
+            _job(tmp_path, f"{name}{seed}_flat", tiles, flat=(100, 60.0), seed=seed, config=config)
+            _job(tmp_path, f"{name}{seed}_dp", tiles, hrl=(hrl_steps, 2.0 * (seed + 1), 9.0, 3.0), seed=seed,
+                 config=config)
+    md = write_report(tmp_path).read_text()  # auto: every track is a random one
+    assert "transfer_random report" in md and "| random_40_B | 40 | course | DP, stored option model |" in md
+    summary = {r["subset"]: r for r in _csv(tmp_path / "transfer_random_summary.csv")}
+    regrets = {}
+    for name, (n, rs) in tracks.items():  # per track: the mean over the seeds whose laps finished
+        steps = [round(100 / (1 - r)) for r in rs if r is not None]
+        if steps:
+            regrets[name] = sum((s - 100) / s for s in steps) / len(steps)
+    values = sorted(regrets.values())
+    assert float(summary["all"]["regret mean"]) == pytest.approx(sum(values) / len(values), abs=1e-4)
+    assert float(summary["all"]["regret p90"]) == pytest.approx(percentile(values, 90), abs=1e-4)
+    assert float(summary["all"]["regret max"]) == pytest.approx(max(values), abs=1e-4)
+    assert summary["all"]["tracks finished"] == "2/4"  # B lost a seed, D never finished
+    long = summary[">= 40 tiles"]
+    assert long["tracks"] == "3" and float(long["speed-up mean"]) == pytest.approx(22.5)  # mean(60 / 2, 60 / 4)
+    assert float(long["speed-up min"]) == pytest.approx(22.5)
+    assert percentile([1.0, 2.0, 3.0, 4.0], 90) == pytest.approx(3.7) and percentile([5.0], 90) == 5.0
+
+
+def test_paper_method_verdicts_count_runs_that_meet_the_paper(tmp_path):
+    m4 = STANDARD_TRACKS["m4"]
+    for seed, steps in enumerate([160, 170, None]):  # regrets 6.9%, 12.4%, not finished
+        _job(tmp_path, f"{seed}_flat", m4, flat=(149, 40.0), seed=seed, learner="QLearning")
+        _job(tmp_path, f"{seed}_q", m4, hrl=(steps, 1.0 + seed, 9.0), seed=seed, learner="QLearning",
+             method="qlearning")
+    md = write_report(tmp_path, "paper_method").read_text()
+    row, = _csv(tmp_path / "paper_method.csv")
+    assert row["regret at most the paper's"] == "no (2/3 runs)"  # a lap not finished never meets it
+    assert row["speed-up at least the paper's"] == "yes (2/3 runs)"  # speed-ups 40, 20, 13.3 against 19
+    assert "| m4 | Q-learning | 3 (seeds 0-2) | 2/3 |" in md and "not the paper's Q-learning" not in md
 
 
 def test_report_errors_teach(tmp_path, capsys):
@@ -236,3 +469,16 @@ def test_report_errors_teach(tmp_path, capsys):
     _job(tmp_path, "0_x", "SS", hrl=(5, 0.1, 1.0))
     with pytest.raises(ValueError, match="report kind 'plots' is unknown; choose one of auto, tables"):
         write_report(tmp_path, "plots")
+
+
+def test_results_of_older_runs_still_report(tmp_path):
+    """A job with both stages (the experiments before methods) lends its flat result and reports its own regret."""
+    m1 = STANDARD_TRACKS["m1"]
+    _job(tmp_path, "0_both", m1, flat=(24, 8.0), hrl=(25, 0.4, 100.0), seed=0, regret=1 / 25, speedup=20.0)
+    old = json.loads((tmp_path / "0_both" / "results.json").read_text())
+    del old["hrl"]["abstract"]  # recorded before abstract learners described themselves: read from the config
+    old["config"]["abstract"] = {"_target_": "ta_torch.abstract.AbstractDP"}
+    (tmp_path / "0_both" / "results.json").write_text(json.dumps(copy.deepcopy(old)))
+    write_report(tmp_path, "tables")
+    t2, = _csv(tmp_path / "table2_hrl.csv")
+    assert t2["abstract learner"] == "DP, stored option model" and t2["speed-up"] == "20.0"

@@ -7,7 +7,17 @@ import math
 
 import pytest
 
-from ta_torch.plots import coarseness_figure, plot_laps, save_figures, tile_outline
+from ta_torch.plots import (
+    coarseness_figure,
+    learners_figure,
+    options_figure,
+    plot_laps,
+    save_figures,
+    steps_per_tile,
+    tile_outline,
+    transfer_random_figure,
+)
+from ta_torch.report import stat
 from ta_torch.track import make_track, standard_track
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -94,5 +104,63 @@ def test_coarseness_figure_with_a_lap_not_finished(tmp_path):
              "abstract_cpu_s": 0.1},
             {"partition": "3x3x2", "goal_sets": 18, "hrl_steps": None, "flat_steps": 20, "library_cpu_s": 20.0,
              "abstract_cpu_s": 0.5}]
+    coarseness_figure(rows, tmp_path / "c.png")
+    assert _is_png(tmp_path / "c.png")
+
+
+def _decisions(track, cut_tile: int | None = None) -> dict:
+    """One decision per tile (two on ``cut_tile``: the first cut off), as ``policy.Decisions.to_json`` writes them."""
+    rows = []
+    step = 0
+    for k in range(track.n_tiles):
+        for redo in ([False, True] if k == cut_tile else [False]):
+            rows.append({"car": 0, "step": step, "tile": k, "cell": 0, "option": 1, "predicted_steps": 3.5,
+                         "predicted_completion": 40.0 - k, "steps": 100 if (k == cut_tile and not redo) else 4,
+                         "cut_off": k == cut_tile and not redo, "redecided": redo})
+            step += rows[-1]["steps"]
+    rows[0]["predicted_steps"] = 1e4  # a capped prediction: drawn at the top edge, labelled
+    return {key: [r[key] for r in rows] for key in rows[0]}
+
+
+def test_options_figure_is_saved_beside_the_laps_and_marks_cut_offs(tmp_path):
+    track = make_track("SSLSSRSS")
+    laps = {"flat": _centre_lap(track), "hrl": _centre_lap(track)}
+    figures = save_figures(track, laps, tmp_path, _decisions(track, cut_tile=2))
+    assert set(figures) == {"regions", "laps", "options"} and _is_png(tmp_path / "figures" / "options.png")
+    top, bottom = figures["options"].axes
+    labels = [t.get_text() for t in top.get_legend().get_texts()]
+    assert "cut off" in labels and "realised steps" in labels
+    assert "10000" in [t.get_text() for t in top.texts]  # the capped prediction, named
+    assert "HRL - flat lap steps, per tile" in [t.get_text() for t in bottom.get_legend().get_texts()]
+    assert "cut off" not in [t.get_text() for t in options_figure(track, _decisions(track)).axes[0]
+                             .get_legend().get_texts()]
+
+
+def test_steps_per_tile_count_the_actions_taken_in_each_tile():
+    track = make_track("SSL")
+    lap = {"states": [[0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 1], [0, 0, 0, 0, 2], [0, 0, 0, 0, 2]]}
+    assert steps_per_tile(lap, track.n_tiles) == [2, 1, 1]
+
+
+def test_learners_and_transfer_random_figures_carry_error_bars(tmp_path):
+    groups = [{"track": t, "method": m, "regret": stat([0.05, 0.07, None]), "speedup": stat([20.0, 30.0])}
+              for t in ("m1", "m2") for m in ("dp", "dp_simulated", "qlearning")]
+    groups.append({"track": "m3", "method": "dp", "regret": stat([None]), "speedup": stat([25.0])})  # not finished
+    fig = learners_figure(groups, tmp_path / "l.png", labels={"dp": "DP"})
+    assert _is_png(tmp_path / "l.png")
+    bars = [c for c in fig.axes[0].containers if hasattr(c, "errorbar")]
+    assert len(bars) == 3 and all(c.errorbar is not None for c in bars)  # one bar set per learner, with error bars
+    assert sorted(len(c) for c in bars) == [2, 2, 2]  # m3's lap never finished: no regret bar there
+    tracks = [{"n_tiles": n, "method": m, "finished": n != 40, "regret": stat([0.04, 0.06]),
+               "speedup": stat([30.0, 35.0])} for n in (10, 40, 60) for m in ("dp", "qlearning")]
+    transfer_random_figure(tracks, tmp_path / "t.png")
+    assert _is_png(tmp_path / "t.png")
+
+
+def test_coarseness_figure_draws_error_bars_over_seeds(tmp_path):
+    rows = [{"partition": "1x1x1", "goal_sets": 1, "hrl_steps": 30.5, "hrl_steps_sd": 1.5, "flat_steps": 20,
+             "library_cpu_s": 2.0, "library_cpu_s_sd": 0.1, "abstract_cpu_s": 0.1, "method": "dp"},
+            {"partition": "1x1x1", "goal_sets": 1, "hrl_steps": 33.0, "flat_steps": 20, "library_cpu_s": 2.0,
+             "abstract_cpu_s": 0.5, "method": "qlearning"}]
     coarseness_figure(rows, tmp_path / "c.png")
     assert _is_png(tmp_path / "c.png")

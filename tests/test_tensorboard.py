@@ -75,10 +75,10 @@ def test_hparams_entry_holds_the_config_and_the_final_metrics(tiny_run):
 
 def test_figures_are_written_and_logged(tiny_run):
     _, out, events, _ = tiny_run
-    assert {"figures/regions", "figures/laps"} <= set(events.Tags()["images"])
+    assert {"figures/regions", "figures/laps", "figures/options"} <= set(events.Tags()["images"])
     image = events.Images("figures/laps")[-1]
     assert image.width > 100 and image.height > 100
-    for name in ("regions", "laps"):
+    for name in ("regions", "laps", "options"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 5_000
 
 

@@ -1,0 +1,75 @@
+"""The HRL controller's record of its decisions (``HRLController.decisions``): every choice with its predicted cost
+and completion, the steps it then took, cut-offs marked; batched over cars; and the choice itself unchanged (the
+argmin of ``AbstractPolicy.scores``, replayed here from the trajectory)."""
+
+from __future__ import annotations
+
+import torch
+from libraries import random_library, small_library
+
+from ta_torch.abstract import AbstractDP
+from ta_torch.evaluate import drive
+from ta_torch.frames import TrackFrames
+from ta_torch.options import OptionExecutor
+from ta_torch.partition import Partition
+from ta_torch.policy import AbstractPolicy, HRLController
+from ta_torch.sim import TrackSim
+from ta_torch.track import make_track
+
+
+def test_each_decision_is_the_policys_argmin_and_the_steps_add_up_to_the_lap():
+    track = make_track("SSLSRSS")
+    learner = AbstractDP(samples_per_cell=2)
+    policy = learner.learn(track, small_library()).policy
+    controller = HRLController(policy, learner.option_step_limit)
+    lap = drive(track, controller, "hrl", 400)
+    d = controller.decisions()
+    assert lap.finished and d.cut_off.sum() == 0
+    assert d.tile.tolist() == list(range(track.n_tiles))  # one decision per tile when nothing is cut off
+    assert int(d.steps.sum()) == lap.steps and d.step.tolist()[0] == 0
+    assert d.option.tolist() == controller.goals
+    states = torch.tensor(lap.states, dtype=torch.float64)
+    for row in range(len(d.step)):  # replay each choice from the trajectory's state at that step
+        s, k, c = states[d.step[row], :4][None], d.tile[row][None], d.cell[row][None]
+        scores = policy.scores(s, k, c)[0]
+        assert int(scores.argmin()) == int(d.option[row])
+        g = int(d.option[row])
+        assert float(d.predicted_steps[row]) == float(policy.executor.true_costs(s, k)[0, g])
+        assert float(d.predicted_completion[row]) == float(policy.completion[k, c, g][0])
+        # the car stays in the tile for the steps it took, then leaves it
+        assert int(states[d.step[row] + d.steps[row] - 1, 4]) == int(d.tile[row])
+    json_ready = d.to_json()
+    assert set(json_ready) == set(d._fields) and len(json_ready["tile"]) == track.n_tiles
+
+
+def test_cut_offs_are_marked_and_followed_by_a_redecision_in_the_same_tile():
+    library = random_library(Partition(2, 3, 1), seed=5)
+    track = make_track("SSS")
+    completion = torch.zeros(track.n_tiles, library.partition.n_cells, library.n_goals)
+    controller = HRLController(AbstractPolicy(completion, OptionExecutor(library, TrackFrames(track))), 3)
+    lap = drive(track, controller, "hrl", 60)
+    d = controller.decisions()
+    assert int(d.cut_off.sum()) == controller.cutoffs > 0
+    cut = d.cut_off.nonzero().flatten()
+    assert (d.steps[cut] == 3).all()  # cut off at the step limit
+    assert (d.redecided[cut + 1]).all() and (d.tile[cut + 1] == d.tile[cut]).all() and not d.redecided[0]
+    assert int(d.steps.sum()) == len(lap.actions)
+
+
+def test_decisions_are_recorded_per_car_in_a_batch():
+    track = make_track("SSLS")
+    learner = AbstractDP(samples_per_cell=2)
+    controller = HRLController(learner.learn(track, small_library()).policy, learner.option_step_limit)
+    sim = TrackSim(track)
+    state, tile = sim.start(3)
+    state[1, 0] += 0.3  # three cars, apart
+    controller.reset(state, tile)
+    for _ in range(12):
+        out = sim.step(state, tile, controller.act(state, tile))
+        state, tile = out.state, out.tile
+    d = controller.decisions()
+    assert sorted(set(d.car.tolist())) == [0, 1, 2] and d.car.tolist() == sorted(d.car.tolist())
+    for car in range(3):
+        mine = d.car == car
+        assert int(d.steps[mine].sum()) == 12 and d.step[mine][0] == 0
+        assert (d.step[mine].diff() > 0).all()
