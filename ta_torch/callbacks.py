@@ -121,6 +121,10 @@ class LibraryWarmup(Callback):
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
         cpu0 = time.process_time()
+        sweeper = str(OmegaConf.select(config, "hydra.sweeper._target_", default=""))
+        if not sweeper.endswith("BasicSweeper"):
+            log.info("library warm-up skipped: it reads the jobs of Hydra's basic sweeper, not %s", sweeper)
+            return
         jobs = job_configs(config)
         needs = {}
         for k, job in enumerate(jobs):

@@ -103,6 +103,9 @@ def plan(cfg: DictConfig) -> Plan:
     for key in stages:
         if key not in ("flat", "hrl"):
             raise ConfigError(f"stages.{key} is not a stage; the stages are flat and hrl")
+    if not stages.flat and not stages.hrl:
+        raise ConfigError("stages.flat and stages.hrl are both false: nothing to run (in an experiment, method=flat, "
+                          "dp, dp_simulated or qlearning chooses the stages of each job)")
     abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:

@@ -393,6 +393,7 @@ def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[st
     FigureCanvasAgg(fig)
     ax_regret, ax_speed = fig.subplots(1, 2)
     methods = list(dict.fromkeys(t["method"] for t in tracks))
+    any_bad = False
     for k, method in enumerate(methods):
         colour = _method_colour(method, k)
         mine = [t for t in tracks if t["method"] == method]
@@ -403,8 +404,10 @@ def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[st
                         color=colour, capsize=3, label=labels.get(method, method), markersize=4)
             bad = [p for p in pts if not p[3]]
             if bad:
+                any_bad = True
                 ax.plot([p[0] for p in bad], [p[1] * scale for p in bad], "x", color="tab:red", markersize=8)
-    ax_regret.plot([], [], "x", color="tab:red", label="a seed's lap not finished")
+    if any_bad:
+        ax_regret.plot([], [], "x", color="tab:red", label="a seed's lap not finished")
     ax_speed.set_yscale("log")
     ax_regret.set_ylabel("regret (%)")
     ax_speed.set_ylabel("speed-up (flat CPU / abstract CPU)")

@@ -393,8 +393,8 @@ class Table:
 
     def markdown(self) -> str:
         lines = [f"### {self.title}", ""]
-        if self.note:
-            lines += [self.note.strip(), ""]
+        if self.note.strip():
+            lines += [" ".join(self.note.split()), ""]
         lines.append("| " + " | ".join(self.headers) + " |")
         lines.append("|" + "|".join("---" for _ in self.headers) + "|")
         lines += ["| " + " | ".join(cell.text for cell in row) + " |" for row in self.rows]
@@ -452,11 +452,15 @@ def _borrowed_note(rows: list[Row]) -> str:
     missing = sorted({r.track for r in _hrl_rows(rows) if r.flat is None})
     parts = []
     if borrowed:
-        parts.append(f"Regret and speed-up of {', '.join(borrowed)} use the flat result of another job of the same "
+        parts.append(f"Regret and speed-up of {_names(borrowed)} use the flat result of another job of the same "
                      "track and seed (or --baseline).")
     if missing:
-        parts.append(f"No flat result for {', '.join(missing)}: run method=flat in the sweep, or pass --baseline.")
+        parts.append(f"No flat result for {_names(missing)}: run method=flat in the sweep, or pass --baseline.")
     return " ".join(parts)
+
+
+def _names(tracks: list[str], most: int = 6) -> str:
+    return ", ".join(tracks) if len(tracks) <= most else f"{len(tracks)} tracks"
 
 
 def _runs(group: list[Row]) -> Cell:

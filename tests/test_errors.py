@@ -46,6 +46,8 @@ BAD_CONFIGS = [
          r"^track\.tiles: track\.n_tiles must be a whole number from 1 to 100; got 0$"),
     case(["track=random", "track.n_tiles=13", "track.closed=true"], ValueError,
          r"track\.closed=true: no closed track has 13 tiles \(a lap has an even number of tiles, 4 or more\)"),
+    case(["stages.flat=false", "stages.hrl=false"], ValueError,
+         r"stages\.flat and stages\.hrl are both false: nothing to run"),
     case(["track=random", "track.seed=x"], ValueError, r"track\.seed must be a whole number; got 'x'"),
     # partition
     case("partition.n_u=0", ValueError, r"partition\.n_u must be a positive integer \(1, 2, \.\.\.\); got 0"),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import csv
 import json
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +22,9 @@ import pytest
 from hydra.utils import instantiate
 
 import ta_torch.app
+import ta_torch.config
 import ta_torch.memory
+import ta_torch.track
 from ta_torch.app import plan
 from ta_torch.callbacks import LibraryWarmup, SweepReport, job_configs, sweep_jobs, swept_keys
 from ta_torch.experiment import library_need
@@ -181,6 +184,10 @@ def test_random_track_config_resolves_its_tiles(compose):
     p = plan(cfg)
     assert p.track.name == "random_12_3" and p.track.n_tiles == 12
     assert cfg.track.tiles == ta_torch.track.random_tiles(12, 3)
+    # the launchers pickle the resolvers with the config: they must pickle by name
+    cloudpickle = pytest.importorskip("cloudpickle")  # what joblib's loky workers pickle with
+    for dumps in (pickle.dumps, cloudpickle.dumps):
+        assert pickle.loads(dumps(ta_torch.config.cached_random_tiles)) is ta_torch.config.cached_random_tiles
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS)
@@ -287,6 +294,7 @@ def test_paper_method_sweep_compares_with_the_paper(tmp_path):
     assert row["regret at most the paper's"].startswith(("yes", "no"))
 
 
+@pytest.mark.slow
 def test_transfer_random_sweep_learns_one_library_and_summarises(tmp_path):
     sweep = tmp_path / "sweep"
     proc = _sweep(["+experiment=transfer_random", "track.n_tiles=4,6", "track.seed=1", "track.closed=true",
