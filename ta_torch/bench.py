@@ -6,7 +6,9 @@ Measures, in one run and on one machine:
 2. the scalar pure-Python reference (``ta_torch.reference.step``) on the same kind of cars, and the ratio
    batched / scalar at N = 65,536;
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
-   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries.
+   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
+4. Algorithm 1 (the paper's abstract learner, options running on the track) on m4: car-steps per second of the
+   whole learner beside the simulator's at the same number of cars (``--no-algorithm1`` skips it).
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints a Markdown table
 and writes JSON (``--out``, default ``bench.json``).
@@ -149,6 +151,45 @@ def bench_interpolation(queries: int, gen: torch.Generator, target_s: float, rep
             "grid_sample_queries_per_s": theirs_qps, "ratio": ours_qps / theirs_qps, "max_abs_diff": max_abs_diff}
 
 
+def bench_algorithm1(n_cars: int, explore_steps: int, gen: torch.Generator, target_s: float, repeats: int,
+                     library_path: Path | None = None, partition: tuple[int, int, int] = (5, 5, 4)) -> dict[str, Any]:
+    """Algorithm 1 (``AbstractQLearning.learn``) on m4 with ``n_cars`` cars, and ``TrackSim.step`` alone at the same
+    number of cars, in one run: car-steps per second of the learner's explore phase (over wall time), where every car
+    runs options on the track at once.
+
+    The library is the file ``library_path`` (its metadata name its partition and grid) or, by default, a random
+    library of the default grid and ``partition``: the same tensors to gather, options that wander."""
+    from ta_torch.abstract import AbstractQLearning
+    from ta_torch.domain import GridSpacing
+    from ta_torch.options import random_library
+    from ta_torch.partition import Partition
+
+    track = standard_track("m4")
+    if library_path is None:
+        library = random_library(GridSpacing(), Partition(*partition), gen)
+        source = "random " + "x".join(map(str, partition))
+    else:
+        from ta_torch.library import load_library_file
+
+        library, source = load_library_file(library_path), str(library_path)
+    # its explore phase alone, for exactly explore_steps batched steps: every car running options on the track at
+    # once, with the completion updates, entry records and restarts of the learner (min_entries is never met and
+    # the sweep runs no option)
+    learner = AbstractQLearning(n_cars=n_cars, explore_cars=n_cars, explore_steps=explore_steps, min_entries=10**9,
+                                sweep_options=0, lap_steps=0, seed=0)
+    best, stats = 0.0, {}
+    for _ in range(repeats):
+        start = time.perf_counter()
+        stats = learner.learn(track, library).stats
+        best = max(best, stats["car_steps"] / (time.perf_counter() - start))
+    state, tile = sample_cars(track, n_cars, gen)
+    actions = torch.randint(0, 9, (8, n_cars), generator=gen)
+    sim, cycle = TrackSim(track), iter(range(1 << 62))
+    sim_rate = best_rate(lambda: sim.step(state, tile, actions[next(cycle) % 8]), n_cars, target_s, repeats)
+    return {"track": "m4", "n": n_cars, "library": source, "car_steps": stats["car_steps"],
+            "algorithm1_car_steps_per_s": best, "sim_car_steps_per_s": sim_rate, "ratio": best / sim_rate}
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -181,6 +222,12 @@ def markdown(results: dict[str, Any]) -> str:
               f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
               f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
               f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]
+    a1 = results.get("algorithm1")
+    if a1 is not None:
+        lines += ["", f"| Algorithm 1 on m4, {a1['library']} library | N | car-steps/s |", "|---|---:|---:|",
+                  f"| AbstractQLearning.learn, explore phase | {a1['n']:,} | {_fmt(a1['algorithm1_car_steps_per_s'])} |",
+                  f"| TrackSim.step alone | {a1['n']:,} | {_fmt(a1['sim_car_steps_per_s'])} |",
+                  f"| Algorithm 1 / simulator | {a1['n']:,} | {_fmt(a1['ratio'], 'x')} |"]
     if sim["compile_s"] is not None:
         lines += ["", f"torch.compile time (all shapes, before timing): {sim['compile_s']:.1f} s"]
     return "\n".join(lines)
@@ -199,6 +246,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--target-s", type=float, default=None, help="seconds per timing (default 0.2)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
+    parser.add_argument("--algorithm1", action=argparse.BooleanOptionalAction, default=True,
+                        help="also time Algorithm 1 on m4 (default on)")
+    parser.add_argument("--a1-cars", type=int, default=None, help="Algorithm 1's cars (default 8192)")
+    parser.add_argument("--a1-steps", type=int, default=None, help="Algorithm 1's explore steps (default 200)")
+    parser.add_argument("--library", type=Path, default=None,
+                        help="an option library file for Algorithm 1 (default: a random 5x5x4 library)")
     return parser.parse_args(argv)
 
 
@@ -223,6 +276,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "ratio": ratios(sim, scalar),
         "interpolation": bench_interpolation(queries, gen, target_s, repeats),
     }
+    if args.algorithm1:
+        cars = args.a1_cars or (1024 if args.quick else 8192)
+        steps = args.a1_steps or (20 if args.quick else 200)
+        results["algorithm1"] = bench_algorithm1(cars, steps, gen, target_s, 1 if args.quick else 2, args.library,
+                                                 (1, 1, 1) if args.quick else (5, 5, 4))
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

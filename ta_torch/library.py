@@ -116,3 +116,16 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
     tensors = store.read_tensors(header, STORE_KIND, shapes, finite=shapes)
     sets = {kind: OptionSet(kind, tensors[f"{kind}.q"], tensors[f"{kind}.v_true"], grids[kind]) for kind in TILE_KINDS}
     return OptionLibrary(spacing, partition, pseudo, learner, sets, stats)
+
+
+def load_library_file(path: Path) -> OptionLibrary:
+    """Load a library with whatever grid, partition, pseudo-reward and learner its own metadata name (for tools that
+    take any library, e.g. the benchmark); a run loads with ``load_library``, which checks them against the run."""
+    meta = read_header(Path(path)).metadata
+    try:
+        spacing, partition, pseudo = (cls(**json.loads(meta[key])) for cls, key in (
+            (GridSpacing, "spacing"), (Partition, "partition"), (PseudoReward, "pseudo_reward")))
+        learner = json.loads(meta["learner"])
+    except (KeyError, TypeError, json.JSONDecodeError) as err:
+        raise STORE_KIND.fail(Path(path), f"has unreadable defining metadata ({err})") from None
+    return load_library(path, spacing, partition, pseudo, learner)

@@ -78,6 +78,18 @@ class OptionLibrary:
         return self.partition.n_cells
 
 
+def random_library(spacing: GridSpacing, partition: Partition, generator: torch.Generator,
+                   pseudo: PseudoReward = PseudoReward()) -> OptionLibrary:
+    """A library of uniformly random action costs and true costs in ``[0, 50)`` steps, of the shapes ``spacing`` and
+    ``partition`` give: for plumbing, tests and throughput benchmarks (its options wander), never for results."""
+    sets = {}
+    for kind in TILE_KINDS:
+        grid = spacing.tile_grid(kind == "L")
+        q = torch.rand(partition.n_cells, grid.n_nodes, 9, generator=generator) * 50
+        sets[kind] = OptionSet(kind, q, torch.rand(partition.n_cells, grid.n_nodes, generator=generator) * 50, grid)
+    return OptionLibrary(spacing, partition, pseudo, {"name": "random"}, sets)
+
+
 def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner,
                   log: Logger = no_log, checkpoint=None) -> OptionLibrary:
     """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``).

@@ -6,22 +6,16 @@ import functools
 
 import torch
 
+from ta_torch import options
 from ta_torch.domain import GridSpacing
 from ta_torch.learners import ValueIteration
-from ta_torch.options import OptionLibrary, OptionSet, learn_library
+from ta_torch.options import OptionLibrary, learn_library
 from ta_torch.partition import Partition, PseudoReward
 
 
 def random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
     """Random ``q`` and ``v_true`` on a coarse grid (0.25 m): shapes and plumbing, no learning."""
-    spacing = GridSpacing(dx=0.25, dy=0.25)
-    g = torch.Generator().manual_seed(seed)
-    sets = {}
-    for kind in ("S", "L"):
-        grid = spacing.tile_grid(kind == "L")
-        q = torch.rand(partition.n_cells, grid.n_nodes, 9, generator=g)
-        sets[kind] = OptionSet(kind, q, torch.rand(partition.n_cells, grid.n_nodes, generator=g), grid)
-    return OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
+    return options.random_library(GridSpacing(dx=0.25, dy=0.25), partition, torch.Generator().manual_seed(seed))
 
 
 @functools.cache

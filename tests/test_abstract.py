@@ -34,7 +34,7 @@ def test_dp_learns_a_lap_that_replays_and_reuses_outcomes_across_tiles():
 
 def test_abstract_qlearning_learns_a_lap_that_replays():
     track = make_track("SSLSS")
-    learner = AbstractQLearning(n_cars=256, n_steps=300, seed=2)
+    learner = AbstractQLearning(n_cars=256, explore_cars=256, seed=2)
     result = learner.learn(track, small_library())
     assert result.stats["laps"] > 0
     lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)

@@ -21,7 +21,7 @@ from ta_torch.abstract import AbstractQLearning
 from ta_torch.learners import LowLevelResult
 
 TINY = ["track.tiles=SSLS", "partition=single", "grid.dx=0.25", "grid.dy=0.25", "threads=1", "tensorboard=false",
-        "eval.max_steps=300", "abstract=qlearning", "abstract.n_cars=64", "abstract.n_steps=200"]
+        "eval.max_steps=300", "abstract=qlearning", "abstract.n_cars=64", "abstract.explore_cars=64", "abstract.explore_steps=200"]
 LEARNERS = {
     "qlearning": ["low_level=qlearning", "low_level.n_cars=128", "low_level.n_steps=200"],
     "value_iteration": ["low_level=value_iteration", "low_level.max_sweeps=60"],

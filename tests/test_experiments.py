@@ -35,7 +35,7 @@ EXPERIMENTS = sorted(p.stem for p in (Path(ta_torch.app.CONF_DIR) / "experiment"
 TINY = ["partition=single", "grid.dx=0.25", "grid.dy=0.25", "threads=1", "tensorboard=false", "figures=false"]
 COARSE = [*TINY, "grid.dx=0.5", "grid.dy=0.5"]  # the coarsest grid: plumbing, not lap quality
 TINY_QLEARNING = ["low_level.n_cars=128", "low_level.steps_per_tile=10", "low_level.n_steps=20",
-                  "abstract.n_cars=64", "abstract.n_steps=200"]
+                  "abstract.n_cars=64", "abstract.explore_cars=64", "abstract.explore_steps=200"]
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +133,7 @@ def test_paper_method_is_qlearning_everywhere_and_its_library_depends_on_the_see
               for s in (0, 1)}
     assert len(seeded) == 2  # Q-learning's library is learned per seed
     tiny = compose(["+experiment=paper_method", "method=flat", *TINY_QLEARNING], hydra_config=False)
-    assert tiny.abstract.n_steps == 200  # the flat job composes Algorithm 1 too, so its overrides apply
+    assert tiny.abstract.explore_steps == 200  # the flat job composes Algorithm 1 too, so its overrides apply
 
 
 def test_coarseness_partitions_and_overrides(compose):

@@ -187,6 +187,9 @@ class AbstractQLearning:
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
                 raise AbstractError(f"abstract.{key} must be an integer >= 0; got {value!r}")
         check_rates("abstract", self, AbstractError)
+        options = self.sweep_options
+        if options is not None and (not isinstance(options, int) or isinstance(options, bool) or options < 0):
+            raise AbstractError(f"abstract.sweep_options must be null or an integer >= 0; got {options!r}")
         for key in ("epsilon_explore", "start_share"):
             if not 0 <= getattr(self, key) <= 1:
                 raise AbstractError(f"abstract.{key} must be in [0, 1]; got {getattr(self, key)!r}")
