@@ -4,6 +4,7 @@ defaults:
   - low_level: value_iteration
   - partition: paper
   - abstract: dp
+  - peer: dqn            # the deep RL agent of the peer stage (conf/peer: dqn, ppo)
   - _self_
 
 seed: 0
@@ -11,6 +12,7 @@ threads: null            # torch intra-op threads; null keeps torch's default
 stages:
   flat: true             # the flat baseline (learn + greedy lap)
   hrl: true              # option library + abstract MDP + greedy hierarchical lap
+  peer: false            # a Stable-Baselines3 agent (peer=dqn|ppo) trained through ta_torch/Racecar-v0
 
 grid:                    # value-grid spacing (SPEC section 4)
   dx: 0.05               # m

@@ -19,7 +19,7 @@ __all__ = ["CONF_DIR", "main", "plan", "run"]
 
 def _summary(results: dict) -> dict:
     summary = {k: results[k] for k in ("regret", "speedup") if k in results}
-    for stage in ("flat", "hrl"):
+    for stage in ("flat", "hrl", "peer"):
         if stage in results:
             summary[stage] = {k: results[stage][k] for k in ("steps", "finished", "cpu_s")}
     return summary

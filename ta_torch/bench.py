@@ -6,10 +6,13 @@ Measures, in one run and on one machine:
 2. the scalar pure-Python reference (``ta_torch.reference.step``) on the same kind of cars, and the ratio
    batched / scalar at N = 65,536;
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
-   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries.
+   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
+4. environment steps per second of the Gymnasium racecar on m4 with 1,024 cars (``--envs``): the vector
+   environment (``make_vec(..., vectorization_mode="vector_entry_point")``, one batched step) against
+   ``gymnasium.vector.SyncVectorEnv`` over as many single environments (``vectorization_mode="sync"``).
 
-Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints a Markdown table
-and writes JSON (``--out``, default ``bench.json``).
+Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints Markdown tables
+and writes JSON (``--out``, default ``bench.json``). ``--only`` runs some sections (default: all of them).
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from ta_torch.track import STANDARD_TRACKS, Track, standard_track
 SIZES = (1, 1024, 65536, 262144)
 QUICK_SIZES = (1, 1024, 16384)
 RATIO_N = 65536
+ENVS_N = 1024
+SECTIONS = ("sim", "scalar", "interpolation", "envs")
 
 
 def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -149,6 +154,28 @@ def bench_interpolation(queries: int, gen: torch.Generator, target_s: float, rep
             "grid_sample_queries_per_s": theirs_qps, "ratio": ours_qps / theirs_qps, "max_abs_diff": max_abs_diff}
 
 
+def bench_envs(n: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
+    """``n`` cars on m4 with random actions (autoreset on): the vector environment against ``SyncVectorEnv``."""
+    import gymnasium as gym
+
+    from ta_torch.envs import RACECAR_ID
+
+    actions = torch.randint(0, 9, (8, n), generator=gen).numpy()
+    rates = {}
+    for mode in ("vector_entry_point", "sync"):
+        env = gym.make_vec(RACECAR_ID, num_envs=n, vectorization_mode=mode, track="m4")
+        env.reset(seed=0)
+        cycle = iter(range(1 << 62))
+
+        def run(env=env, cycle=cycle):
+            env.step(actions[next(cycle) % 8])
+
+        rates[mode] = best_rate(run, n, target_s, repeats if mode != "sync" else min(repeats, 3))
+        env.close()
+    return {"track": "m4", "n": n, "observation": "local", "vector_env_steps_per_s": rates["vector_entry_point"],
+            "sync_vector_env_steps_per_s": rates["sync"], "ratio": rates["vector_entry_point"] / rates["sync"]}
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -165,25 +192,42 @@ def _fmt(value: float | None, suffix: str = "") -> str:
 
 
 def markdown(results: dict[str, Any]) -> str:
-    sim, scalar, ratio, interp = results["sim"], results["scalar"], results["ratio"], results["interpolation"]
-    lines = ["| benchmark | N | eager | compiled |", "|---|---:|---:|---:|"]
-    for row in sim["results"]:
-        lines.append(f"| TrackSim.step on m4, car-steps/s | {row['n']:,} | {_fmt(row['eager_car_steps_per_s'])} "
-                     f"| {_fmt(row['compiled_car_steps_per_s'])} |")
-    lines.append(f"| scalar reference (pure Python), car-steps/s | 1 | {_fmt(scalar['car_steps_per_s'])} | - |")
-    lines.append(f"| batched / scalar | {ratio['n']:,} | {_fmt(ratio['eager'], 'x')} "
-                 f"| {_fmt(ratio['compiled'], 'x')} |")
-    shape = "x".join(map(str, interp["grid"]))
-    lines += ["", f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
-                  f"{interp['dtype']} | queries/s |", "|---|---:|",
-              f"| ta_torch.grid locate + interpolate | {_fmt(interp['ta_torch_queries_per_s'])} |",
-              "| ta_torch.grid interpolate (corners given) | "
-              f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
-              f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
-              f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]
-    if sim["compile_s"] is not None:
-        lines += ["", f"torch.compile time (all shapes, before timing): {sim['compile_s']:.1f} s"]
-    return "\n".join(lines)
+    parts = []
+    if "sim" in results or "scalar" in results:
+        lines = ["| benchmark | N | eager | compiled |", "|---|---:|---:|---:|"]
+        for row in results.get("sim", {}).get("results", []):
+            lines.append(f"| TrackSim.step on m4, car-steps/s | {row['n']:,} | {_fmt(row['eager_car_steps_per_s'])} "
+                         f"| {_fmt(row['compiled_car_steps_per_s'])} |")
+        if "scalar" in results:
+            lines.append(f"| scalar reference (pure Python), car-steps/s | 1 | "
+                         f"{_fmt(results['scalar']['car_steps_per_s'])} | - |")
+        if "ratio" in results:
+            ratio = results["ratio"]
+            lines.append(f"| batched / scalar | {ratio['n']:,} | {_fmt(ratio['eager'], 'x')} "
+                         f"| {_fmt(ratio['compiled'], 'x')} |")
+        parts.append("\n".join(lines))
+    if "interpolation" in results:
+        interp = results["interpolation"]
+        shape = "x".join(map(str, interp["grid"]))
+        parts.append("\n".join([
+            f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
+            f"{interp['dtype']} | queries/s |", "|---|---:|",
+            f"| ta_torch.grid locate + interpolate | {_fmt(interp['ta_torch_queries_per_s'])} |",
+            "| ta_torch.grid interpolate (corners given) | "
+            f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
+            f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
+            f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]))
+    if "envs" in results:
+        envs = results["envs"]
+        parts.append("\n".join([
+            f"| ta_torch/Racecar-v0 on m4, {envs['n']:,} cars, {envs['observation']} observation | env steps/s |",
+            "|---|---:|",
+            f"| RacecarVectorEnv (make_vec, vector_entry_point) | {_fmt(envs['vector_env_steps_per_s'])} |",
+            f"| gymnasium.vector.SyncVectorEnv (make_vec, sync) | {_fmt(envs['sync_vector_env_steps_per_s'])} |",
+            f"| ratio vector / sync | {_fmt(envs['ratio'], 'x')} |"]))
+    if results.get("sim", {}).get("compile_s") is not None:
+        parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
+    return "\n\n".join(parts)
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
@@ -197,6 +241,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--scalar-steps", type=int, default=None, help="steps of the scalar loop (default 3000)")
     parser.add_argument("--queries", type=int, default=None, help="interpolation queries (default 65536)")
     parser.add_argument("--target-s", type=float, default=None, help="seconds per timing (default 0.2)")
+    parser.add_argument("--envs", type=int, default=None, help=f"cars of the environment section (default {ENVS_N})")
+    parser.add_argument("--only", type=lambda s: s.split(","), default=list(SECTIONS),
+                        help=f"comma-separated sections to run, of {','.join(SECTIONS)} (default: all)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     return parser.parse_args(argv)
@@ -204,6 +251,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     args = parse_args(argv)
+    unknown = [name for name in args.only if name not in SECTIONS]
+    if unknown:
+        raise SystemExit(f"python -m ta_torch.bench: --only: unknown section {unknown[0]!r}; use {','.join(SECTIONS)}")
     if args.threads:
         torch.set_num_threads(args.threads)
     sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
@@ -212,17 +262,21 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     scalar_steps = args.scalar_steps or (1000 if args.quick else 3000)
     queries = args.queries or (16384 if args.quick else 65536)
     gen = torch.Generator().manual_seed(args.seed)
-    sim = bench_sim(sizes, args.compile, gen, target_s, repeats)
-    scalar = bench_scalar(scalar_steps, gen, target_s, repeats)
-    results = {
+    results: dict[str, Any] = {
         "meta": {"torch": torch.__version__, "python": platform.python_version(), "device": "cpu",
                  "threads": torch.get_num_threads(), "quick": args.quick, "compile": args.compile,
-                 "seed": args.seed, "target_s": target_s, "repeats": repeats},
-        "sim": sim,
-        "scalar": scalar,
-        "ratio": ratios(sim, scalar),
-        "interpolation": bench_interpolation(queries, gen, target_s, repeats),
+                 "seed": args.seed, "target_s": target_s, "repeats": repeats, "sections": list(args.only)},
     }
+    if "sim" in args.only:
+        results["sim"] = bench_sim(sizes, args.compile, gen, target_s, repeats)
+    if "scalar" in args.only:
+        results["scalar"] = bench_scalar(scalar_steps, gen, target_s, repeats)
+    if "sim" in results and "scalar" in results:
+        results["ratio"] = ratios(results["sim"], results["scalar"])
+    if "interpolation" in args.only:
+        results["interpolation"] = bench_interpolation(queries, gen, target_s, repeats)
+    if "envs" in args.only:
+        results["envs"] = bench_envs(args.envs or ENVS_N, gen, target_s, repeats)
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

@@ -39,6 +39,7 @@ from ta_torch.tb import Board
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
 log = logging.getLogger("ta_torch")
+STAGES = ("flat", "hrl", "peer")
 
 
 @dataclass
@@ -53,6 +54,7 @@ class Plan:
     abstract: AbstractLearner | None
     library_path: Path | None
     max_steps: int
+    peer: object | None = None
 
 
 def _instantiate(cfg: DictConfig, group: str, choices: str):
@@ -90,9 +92,10 @@ def plan(cfg: DictConfig) -> Plan:
     low_level = _instantiate(cfg, "low_level", "value_iteration, qlearning")
     stages = cfg.stages
     for key in stages:
-        if key not in ("flat", "hrl"):
-            raise ConfigError(f"stages.{key} is not a stage; the stages are flat and hrl")
+        if key not in STAGES:
+            raise ConfigError(f"stages.{key} is not a stage; the stages are {', '.join(STAGES)}")
     abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
+    peer = _instantiate(cfg, "peer", "dqn, ppo") if stages.get("peer", False) else None
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:
         check_positive_int("threads", cfg.threads)
@@ -102,7 +105,7 @@ def plan(cfg: DictConfig) -> Plan:
         library_path = Path(cfg.library.path) if cfg.library.path else Path(cfg.library.dir) / library_name(meta)
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
                  learner=low_level, abstract=abstract, hrl_track=track)
-    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
+    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps, peer)
 
 
 def _timed(fn):
@@ -219,6 +222,11 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
                 lib_ckpt = _checkpoint(cfg, Path(p.library_path.name).stem, {"library": str(p.library_path.name),
                                                                                "threads": cfg.threads})
                 results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
+        if p.peer is not None:
+            from ta_torch.peers import run_peer  # stable-baselines3 only where the stage runs
+
+            with progress.scope("peer"):
+                results["peer"] = run_peer(p.peer, p.track, out_dir, p.max_steps, board.scalar_fn("peer"))
         if cfg.stages.flat and cfg.stages.hrl:
             results["regret"] = regret(results["hrl"], results["flat"])
             results["speedup"] = speedup(results["hrl"], results["flat"])

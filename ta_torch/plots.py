@@ -131,9 +131,7 @@ def plot_laps(track: Track, laps: dict[str, dict], ax: Axes) -> Axes:
         laps: policy name -> trajectory JSON (SPEC section 6: ``states`` rows ``[x, y, heading, velocity, k]``).
         ax: the axes to draw on.
     """
-    _draw_tiles(track, ax, fill="0.95", edge="0.6")
-    _finish_line(track, ax)
-    _start_dot(track, ax)
+    plot_track(track, ax)
     for name, lap in laps.items():
         xs = [s[0] for s in lap["states"]]
         ys = [s[1] for s in lap["states"]]
@@ -147,18 +145,54 @@ def plot_laps(track: Track, laps: dict[str, dict], ax: Axes) -> Axes:
     return ax
 
 
-def _track_figure(track: Track) -> Figure:
+def plot_track(track: Track, ax: Axes) -> Axes:
+    """The track alone, as the laps figure draws it under the laps: tiles, the finish line and the start."""
+    _draw_tiles(track, ax, fill="0.95", edge="0.6")
+    _finish_line(track, ax)
+    _start_dot(track, ax)
+    return ax
+
+
+def track_figure(track: Track, width: float = 9.0, dpi: int = 110) -> Figure:
+    """An empty figure (Agg canvas) shaped to the track's extent: ``width`` inches wide, 3.5 to 12 inches tall."""
     xs, ys = [], []
     for kind, pose in zip(track.tiles, track.entries, strict=True):
         for x, y in tile_outline(kind, pose):
             xs.append(x)
             ys.append(y)
     span_x, span_y = max(xs) - min(xs), max(ys) - min(ys)
-    width = 9.0
-    height = min(max(width * span_y / span_x + 1.0, 3.5), 12.0)
-    fig = Figure(figsize=(width, height), dpi=110, layout="constrained")
+    height = min(max(width * span_y / span_x + 1.0, 3.5 * width / 9.0), 12.0 * width / 9.0)
+    fig = Figure(figsize=(width, height), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
+
+
+class CarView:
+    """One car on the track, redrawn in place: the track is drawn once, each ``frame`` moves the car and its trail.
+
+    ``frame(trail, step)`` takes the states so far (``[[x, y, heading, velocity, k], ...]``, SPEC section 6 rows)
+    and returns an ``(H, W, 3)`` uint8 RGB image (the Gymnasium ``rgb_array`` render mode).
+    """
+
+    def __init__(self, track: Track, width: float = 6.0, dpi: int = 80):
+        self.track = track
+        self.figure = track_figure(track, width, dpi)
+        self.ax = self.figure.add_subplot()
+        plot_track(track, self.ax)
+        _frame(self.ax, track.name)
+        (self.trail,) = self.ax.plot([], [], "-", color=LAP_COLOURS["hrl"], linewidth=1.0, zorder=5)
+        (self.car,) = self.ax.plot([], [], linestyle="none", color="tab:red", markersize=9, zorder=6)
+
+    def frame(self, trail: list, step: int):
+        import numpy as np
+
+        x, y, heading, velocity, k = trail[-1]
+        self.trail.set_data([s[0] for s in trail], [s[1] for s in trail])
+        self.car.set_data([x], [y])
+        self.car.set_marker((3, 0, math.degrees(heading) - 90.0))  # a triangle pointing along the heading
+        self.ax.set_title(f"{self.track.name}: step {step}, tile {int(k)}, v {velocity:.1f} m/step")
+        self.figure.canvas.draw()
+        return np.asarray(self.figure.canvas.buffer_rgba())[..., :3].copy()
 
 
 def save_figures(track: Track, trajectories: dict[str, dict], out_dir: Path | str) -> dict[str, Figure]:
@@ -174,7 +208,7 @@ def save_figures(track: Track, trajectories: dict[str, dict], out_dir: Path | st
     """
     folder = Path(out_dir) / "figures"
     folder.mkdir(parents=True, exist_ok=True)
-    figures = {"regions": _track_figure(track), "laps": _track_figure(track)}
+    figures = {"regions": track_figure(track), "laps": track_figure(track)}
     plot_regions(track, figures["regions"].add_subplot())
     plot_laps(track, trajectories, figures["laps"].add_subplot())
     for name, fig in figures.items():

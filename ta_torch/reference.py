@@ -215,7 +215,8 @@ def replay_trajectory(
     """Check a trajectory (SPEC section 6 format) step by step against the reference.
 
     Args:
-        trajectory: ``{"track", "states": [[x, y, heading, velocity, k], ...], "actions", "finished", "steps"}``.
+        trajectory: ``{"track", "states": [[x, y, heading, velocity, k], ...], "actions", "finished", "steps"}``;
+            ``steps`` is ``len(actions)``, or null for a lap that did not finish.
         start: the track's start pose ``(x, y, heading_degrees)``.
         tol: tolerance on positions (m) and headings (rad).
     Returns:
@@ -229,7 +230,8 @@ def replay_trajectory(
     states, actions = trajectory["states"], trajectory["actions"]
     if len(states) != len(actions) + 1:
         return Mismatch(-1, f"len(states) = {len(states)} is not len(actions) + 1 = {len(actions) + 1}")
-    if trajectory["steps"] != len(actions):
+    # an unfinished lap may say ``"steps": null`` (``evaluate.Lap``: a failed lap is never a number of steps)
+    if trajectory["steps"] != len(actions) and not (trajectory["steps"] is None and not trajectory["finished"]):
         return Mismatch(-1, f"steps = {trajectory['steps']} but there are {len(actions)} actions")
     x0, y0, h0, v0 = track.start_state()
     first = states[0]

@@ -1,10 +1,10 @@
 """Reports over a Hydra sweep: the paper's Tables 1-2, the coarseness study and the transfer study.
 
-    python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer] [--baseline PATH ...]
+    python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer|peers] [--baseline PATH ...]
 
 reads every ``results.json`` under the sweep directory (one per job) and writes, into that directory,
 ``report_<kind>.md`` (Markdown tables, printed too) and one CSV per table (``table1_baseline.csv`` and
-``table2_hrl.csv``; ``coarseness.csv`` and the plot ``coarseness.png``; ``transfer.csv``).
+``table2_hrl.csv``; ``coarseness.csv`` and the plot ``coarseness.png``; ``transfer.csv``; ``peers.csv``).
 
 A lap that did not finish reads ``not finished``, never a number; a stage switched off reads ``off``. When a job
 has no flat stage, its regret and speed-up use the flat result of the same track from another job of the sweep,
@@ -29,7 +29,7 @@ from ta_torch.track import STANDARD_TRACKS
 
 log = logging.getLogger("ta_torch.report")
 
-KINDS = ("tables", "coarseness", "transfer")
+KINDS = ("tables", "coarseness", "transfer", "peers")
 # The paper's Table 1 (baseline: steps, CPU s) and Table 2 (HRL: steps, CPU s, regret, speed-up).
 PAPER_BASELINE = {"m1": (20, 600.0), "m2": (75, 3350.0), "m3": (100, 5910.0), "m4": (211, 24220.0)}
 PAPER_HRL = {"m1": (23, 60.0, 0.13, 10.0), "m2": (94, 350.0, 0.20, 10.0), "m3": (122, 490.0, 0.18, 12.0),
@@ -286,8 +286,91 @@ def transfer_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
                   rows, "transfer.csv", note + " " + _borrowed_note(jobs, baselines))]
 
 
+METHODS = ("value iteration (flat)", "HRL", "Q-learning (flat)", "dqn", "ppo")  # the peers table's row order
+
+
+def _spread(values: list[float]) -> str:
+    """``mean ± sd`` (sample standard deviation) of two or more values."""
+    mean = sum(values) / len(values)
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
+    return f"{mean:.1f} ± {sd:.1f}"
+
+
+def peers_rows(jobs: list[Job]) -> list[dict]:
+    """One dict per (track, method) of a peers sweep: a flat stage, an HRL stage or a deep agent of a job."""
+    rows = []
+    for job in jobs:
+        flat, hrl, peer = job.stage("flat"), job.stage("hrl"), job.stage("peer")
+        if flat is not None:
+            name = (flat.get("learner") or {}).get("name")
+            qlearning = name == "qlearning"
+            rows.append({"track": job.track, "method": "Q-learning (flat)" if qlearning else "value iteration (flat)",
+                         "runs": [flat], "cpu_s": [flat["cpu_s"]],
+                         # Q-learning counts its transitions; value iteration simulates each node's 9 actions once
+                         "env_steps": flat.get("updates") if qlearning else 9 * flat["nodes"] if "nodes" in flat
+                         else None, "library_cpu_s": None, "model_cpu_s": None, "budget": None})
+        if hrl is not None:
+            rows.append({"track": job.track, "method": "HRL", "runs": [hrl], "cpu_s": [hrl["cpu_s"]],
+                         "env_steps": None, "library_cpu_s": _library(hrl).get("cpu_s"),
+                         "model_cpu_s": _model_cpu(hrl), "budget": None})
+        if peer is not None:
+            rows.append({"track": job.track, "method": peer["agent"], "runs": peer["runs"],
+                         "cpu_s": [r["cpu_s"] for r in peer["runs"]],
+                         "env_steps": sum(r["env_steps"] for r in peer["runs"]) / len(peer["runs"]),
+                         "library_cpu_s": None, "model_cpu_s": None, "budget": peer.get("budget"),
+                         "config": peer.get("config", {})})
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(rows, key=lambda r: (r["track"] not in STANDARD_TRACKS, r["track"], order.get(r["method"], 99)))
+
+
+def peers_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
+    """The peers table: lap steps, laps finished, environment steps and CPU seconds per track and method."""
+    table_rows, sources = [], {}
+    for r in peers_rows(jobs):
+        done = [run["steps"] for run in r["runs"] if run.get("finished") and run.get("steps") is not None]
+        n = len(r["runs"])
+        if not done:
+            lap = (NOT_FINISHED, NOT_FINISHED)
+        else:
+            lap = (_spread(done) if len(done) > 1 else str(done[0]), round(sum(done) / len(done), 2))
+        cpu = (_spread(r["cpu_s"]), round(sum(r["cpu_s"]) / n, 3)) if n > 1 else _seconds(r["cpu_s"][0])
+        steps = r["env_steps"]
+        budget = r["budget"]
+        budget_cell = ((f"{budget['env_steps']:,} steps, {budget['cpu_s']:.0f} s", f"{budget['env_steps']};"
+                        f"{budget['cpu_s']}") if budget else (NONE, ""))
+        plain = [run["predict"] for run in r["runs"] if "predict" in run]
+        plain_done = [p["steps"] for p in plain if p.get("finished") and p.get("steps") is not None]
+        plain_cell = (NONE, "") if not plain else (
+            f"{len(plain_done)}/{len(plain)}" + (f" ({_spread(plain_done) if len(plain_done) > 1 else plain_done[0]})"
+                                                 if plain_done else ""), len(plain_done) / len(plain))
+        if "config" in r:
+            sources[r["method"]] = r["config"].get("source", "")
+        table_rows.append([
+            _plain(r["track"]), _plain(r["method"]), lap, (f"{len(done)}/{n}", len(done) / n),
+            (NONE, "") if steps is None else (f"{steps:,.0f}", round(steps)), cpu, _seconds(r["library_cpu_s"]),
+            _seconds(r["model_cpu_s"]), budget_cell, plain_cell,
+        ])
+    note = ("Lap steps: the greedy lap from the SPEC start state (mean ± sd over the laps that finished). CPU s: "
+            "process CPU of learning (per seed for the deep agents; the HRL row is the abstract stage, its option "
+            "library and option model are the next columns). Environment steps: transitions the learner took "
+            "(Q-learning's updates, the deep agents' steps per seed); value iteration's are the simulated "
+            "node-action pairs (9 x nodes, once each); HRL's library and model are learned from the simulator as a "
+            "model, not counted. The deep agents' laps follow the rule of every greedy policy here (a stopped car "
+            "may not stay stopped, nor speed up straight into a wall); the last column is SB3's plain "
+            "predict(deterministic=True) from the same start.")
+    if sources:
+        note += " Hyper-parameters: " + "; ".join(f"{m}: {s}" for m, s in sorted(sources.items())) + "."
+    return [Table("Peers: deep RL beside flat and hierarchical learning",
+                  ["track", "method", "lap steps", "laps finished", "env steps", "CPU s", "library CPU s",
+                   "option model CPU s", "budget (per seed)", "SB3 predict laps finished"], table_rows, "peers.csv",
+                  note)]
+
+
 def detect_kind(jobs: list[Job]) -> str:
-    """``coarseness`` when partitions differ, ``tables`` when every track is a standard one, else ``transfer``."""
+    """``peers`` when a job has a peer stage, ``coarseness`` when partitions differ, ``tables`` when every track is a
+    standard one, else ``transfer``."""
+    if any(j.stage("peer") for j in jobs):
+        return "peers"
     partitions = {_partition_name(j) for j in jobs if j.stage("hrl")}
     if len(partitions) > 1:
         return "coarseness"
@@ -322,7 +405,8 @@ def write_report(sweep_dir: Path | str, kind: str = "auto", baseline: list[Path 
     if kind not in KINDS:
         raise ValueError(f"report kind {kind!r} is unknown; choose one of auto, {', '.join(KINDS)}")
     baselines = Baselines(jobs, _baseline_jobs(list(baseline)))
-    tables = {"tables": tables_report, "coarseness": coarseness_report, "transfer": transfer_report}[kind](
+    tables = {"tables": tables_report, "coarseness": coarseness_report, "transfer": transfer_report,
+              "peers": peers_report}[kind](
         jobs, baselines)
     parts = [f"# {kind} report: {sweep_dir}", "", f"{len(jobs)} jobs with results."]
     missing = jobs_without_results(sweep_dir)

@@ -70,7 +70,7 @@ class Board:
         hparams = _flatten(OmegaConf.to_container(OmegaConf.create(config)) if config else {})
         hparams = {k: v for k, v in hparams.items() if not k.startswith(("hydra", "library"))}
         metrics = {}
-        for stage in ("flat", "hrl"):
+        for stage in ("flat", "hrl", "peer"):
             if stage in results:
                 r = results[stage]
                 metrics[f"final/{stage}_finished"] = float(bool(r["finished"]))

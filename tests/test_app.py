@@ -12,7 +12,7 @@ from reference_sim import replay_trajectory
 from ta_torch.app import CONF_DIR, plan, run
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
-          for name in ("track", "low_level", "partition", "abstract")}
+          for name in ("track", "low_level", "partition", "abstract", "peer", "method")}
 TINY = ["grid.dx=0.25", "grid.dy=0.25", "partition=single", "threads=1", "figures=false"]
 
 
@@ -23,9 +23,14 @@ def _cfg(overrides):
 
 @pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts if o != "custom"])
 def test_every_config_group_option_composes_and_plans(group, option):
-    cfg = _cfg([f"{group}={option}"])
+    # method (the peers experiment's rows) is not in the root defaults; a peer agent is built when its stage is on
+    extra = {"peer": ["stages.peer=true"]}.get(group, [])
+    cfg = _cfg([f"{'+' if group == 'method' else ''}{group}={option}", *extra])
     p = plan(cfg)
     assert p.track.n_tiles >= 1
+    assert (p.peer is not None) == bool(cfg.stages.peer)
+    if group == "peer":
+        assert p.peer.algo == option
 
 
 def test_custom_track_takes_any_tile_string():

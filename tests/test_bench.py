@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from ta_torch import bench
@@ -14,10 +15,10 @@ from ta_torch.track import make_track
 def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
-            "--target-s", "0.001", "--out", str(out)]
+            "--target-s", "0.001", "--envs", "16", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "envs"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -32,8 +33,21 @@ def test_bench_quick_smoke(tmp_path, capsys):
                 "ratio"):
         assert interp[key] > 0
     assert interp["max_abs_diff"] < 1e-4  # both read the same grid
+    envs = results["envs"]
+    assert envs["n"] == 16 and envs["track"] == "m4" and envs["vector_env_steps_per_s"] > 0
+    assert envs["ratio"] == envs["vector_env_steps_per_s"] / envs["sync_vector_env_steps_per_s"]
     table = capsys.readouterr().out
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
+    assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
+
+
+def test_bench_only_runs_the_sections_asked_for(tmp_path, capsys):
+    results = bench.main(["--quick", "--only", "envs", "--envs", "8", "--target-s", "0.001",
+                          "--out", str(tmp_path / "b.json")])
+    assert set(results) == {"meta", "envs"} and results["meta"]["sections"] == ["envs"]
+    assert "TrackSim" not in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="unknown section 'gpu'"):
+        bench.main(["--only", "gpu", "--out", str(tmp_path / "c.json")])
 
 
 def test_sample_cars_are_inside_their_tiles():

@@ -79,7 +79,7 @@ BAD_CONFIGS = [
          r"the abstract stage needs about [\d.]+ GiB .* use fewer cars \(abstract\.n_cars\)"),
     # everything else
     case("pseudo_reward.mode=weird", ValueError, r"pseudo_reward\.mode must be 'graded' or 'constant'; got 'weird'"),
-    case("+stages.unknown=true", ValueError, r"stages\.unknown is not a stage; the stages are flat and hrl"),
+    case("+stages.unknown=true", ValueError, r"stages\.unknown is not a stage; the stages are flat, hrl, peer"),
     case("threads=0", ValueError, r"threads must be a positive integer \(1, 2, \.\.\.\); got 0"),
 ]
 

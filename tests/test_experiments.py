@@ -8,6 +8,7 @@ checked on them and on hand-written results (laps not finished, stages off, the 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import subprocess
 import sys
@@ -59,7 +60,7 @@ def _csv(path: Path) -> list[dict]:
 # ---- the experiment configs ----
 
 def test_every_experiment_file_holds_only_global_overrides():
-    assert set(EXPERIMENTS) == {"paper_tables", "coarseness", "transfer"}
+    assert set(EXPERIMENTS) == {"paper_tables", "coarseness", "transfer", "peers"}
     for name in EXPERIMENTS:
         text = (Path(ta_torch.app.CONF_DIR) / "experiment" / f"{name}.yaml").read_text()
         assert text.startswith("# @package _global_\n"), name
@@ -73,12 +74,11 @@ def test_experiment_composes_and_every_job_plans(compose, name):
     callbacks = {key: instantiate(node) for key, node in cfg.hydra.callbacks.items()}
     assert isinstance(callbacks["report"], SweepReport)
     params = dict(cfg.hydra.sweeper.params)
-    assert len(params) == 1
-    (key, values), = params.items()
-    for value in values.split(","):  # each job of the sweep composes and passes plan()
-        job = compose([f"+experiment={name}", f"{key}={value}"], hydra_config=False)
+    assert 1 <= len(params) <= 2
+    for values in itertools.product(*(v.split(",") for v in params.values())):  # every job composes and plans
+        job = compose([f"+experiment={name}", *(f"{k}={v}" for k, v in zip(params, values))], hydra_config=False)
         p = plan(job)
-        assert p.library_path is not None
+        assert (p.library_path is not None) == bool(job.stages.hrl)
 
 
 def test_paper_tables_sweeps_m1_to_m4_with_the_papers_setup(compose):
