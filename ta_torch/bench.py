@@ -210,11 +210,11 @@ def markdown(results: dict[str, Any]) -> str:
         interp = results["interpolation"]
         shape = "x".join(map(str, interp["grid"]))
         parts.append("\n".join([
-            f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
-            f"{interp['dtype']} | queries/s |", "|---|---:|",
+            (f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
+             f"{interp['dtype']} | queries/s |"), "|---|---:|",
             f"| ta_torch.grid locate + interpolate | {_fmt(interp['ta_torch_queries_per_s'])} |",
-            "| ta_torch.grid interpolate (corners given) | "
-            f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
+            ("| ta_torch.grid interpolate (corners given) | "
+             f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |"),
             f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
             f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]))
     if "envs" in results:

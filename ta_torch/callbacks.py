@@ -42,8 +42,8 @@ def swept_keys(config: DictConfig) -> set[str]:
 
 
 class SweepReport(Callback):
-    """Write the sweep's report when it ends. ``kind``: auto, tables, coarseness or transfer; ``baseline``: paths
-    of flat results for jobs that ran without one (see ``write_report``)."""
+    """Write the sweep's report when it ends. ``kind``: auto, tables, coarseness, transfer or peers; ``baseline``:
+    paths of flat results for jobs that ran without one (see ``write_report``)."""
 
     def __init__(self, kind: str = "auto", baseline: list[str] | None = None):
         self.kind, self.baseline = kind, list(baseline or [])

@@ -336,8 +336,8 @@ def peers_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
         cpu = (_spread(r["cpu_s"]), round(sum(r["cpu_s"]) / n, 3)) if n > 1 else _seconds(r["cpu_s"][0])
         steps = r["env_steps"]
         budget = r["budget"]
-        budget_cell = ((f"{budget['env_steps']:,} steps, {budget['cpu_s']:.0f} s", f"{budget['env_steps']};"
-                        f"{budget['cpu_s']}") if budget else (NONE, ""))
+        budget_cell = ((f"{budget['env_steps']:,} steps, {budget['cpu_s']:.0f} s",
+                        f"{budget['env_steps']};{budget['cpu_s']}") if budget else (NONE, ""))
         plain = [run["predict"] for run in r["runs"] if "predict" in run]
         plain_done = [p["steps"] for p in plain if p.get("finished") and p.get("steps") is not None]
         plain_cell = (NONE, "") if not plain else (

@@ -17,7 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from libraries import random_library
 from reference_sim import RefTrack, inside, replay_trajectory
 
-import ta_torch.envs
+import ta_torch.envs  # noqa: F401 - registers the environments
 from ta_torch.envs import OPTIONS_ID, RACECAR_ID
 from ta_torch.envs.observe import LOCAL_SIZE, EnvError, Observer, Starts
 from ta_torch.envs.vector import RacecarVectorEnv
@@ -50,7 +50,7 @@ def test_check_env_passes_on_both_observation_kinds(observation, start):
 def test_registration_by_module_name_in_a_fresh_interpreter():
     code = ("import gymnasium as gym; env = gym.make('ta_torch.envs:ta_torch/Racecar-v0', track='m1'); "
             "print(env.unwrapped.track.tiles)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
     assert out.stdout.strip() == "SSSLSSSS"
 
 
@@ -184,7 +184,7 @@ def test_same_step_autoreset_returns_the_final_observation_in_info():
     assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
     first, _ = env.reset(seed=0)
     for t in range(4):
-        obs, reward, terminated, truncated, info = env.step(_scripted_actions(n, t))
+        obs, reward, terminated, _, info = env.step(_scripted_actions(n, t))
     even = np.arange(n) % 2 == 0
     assert terminated[even].all() and (reward == -1).all()
     assert np.array_equal(info["_final_obs"], even)

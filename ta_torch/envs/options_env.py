@@ -25,10 +25,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
-import numpy as np
 import torch
 from gymnasium import spaces
 
@@ -83,7 +82,7 @@ class RacecarOptionsEnv(gym.Env):
         max_episode_steps: car steps after which the episode is truncated (the lap limit, 2000).
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict] = {"render_modes": []}
 
     def __init__(self, track: str | Track = "m1", library: str | Path | OptionLibrary | None = None,
                  learn_tiny: bool = False, option_step_limit: int = 100, max_episode_steps: int = 2000):

@@ -15,14 +15,14 @@ described in ``ta_torch.envs.observe``.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
 
-from ta_torch.envs.observe import Observer, Starts, resolve_track, torch_generator
+from ta_torch.envs.observe import EnvError, Observer, Starts, resolve_track, torch_generator
 from ta_torch.evaluate import Lap
 from ta_torch.sim import N_ACTIONS, TrackSim
 from ta_torch.track import Track
@@ -40,7 +40,7 @@ class RacecarEnv(gym.Env):
     ``info`` holds ``tile``, ``crashed`` and ``finished`` (``reset``: ``tile`` only).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, track: str | Track = "m1", observation: str = "local", start: str = "spec",
                  render_mode: str | None = None):
@@ -48,8 +48,6 @@ class RacecarEnv(gym.Env):
         self.observer = Observer(self.track, observation)
         self.starts = Starts(self.track, start)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            from ta_torch.envs.observe import EnvError
-
             raise EnvError(f"render_mode={render_mode!r} is unknown; use None or 'rgb_array'")
         self.render_mode = render_mode
         self.sim = TrackSim(self.track)
