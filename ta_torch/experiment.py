@@ -39,6 +39,7 @@ from ta_torch.tb import Board
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
 log = logging.getLogger("ta_torch")
+STAGES = ("flat", "hrl", "peer")
 
 
 @dataclass
@@ -53,6 +54,7 @@ class Plan:
     abstract: AbstractLearner | None
     library_path: Path | None
     max_steps: int
+    peer: object | None = None
 
 
 def _instantiate(cfg: DictConfig, group: str, choices: str):
@@ -101,19 +103,21 @@ def plan(cfg: DictConfig) -> Plan:
     low_level = _instantiate(cfg, "low_level", "value_iteration, qlearning")
     stages = cfg.stages
     for key in stages:
-        if key not in ("flat", "hrl"):
-            raise ConfigError(f"stages.{key} is not a stage; the stages are flat and hrl")
-    if not stages.flat and not stages.hrl:
-        raise ConfigError("stages.flat and stages.hrl are both false: nothing to run (in an experiment, method=flat, "
-                          "dp, dp_simulated or qlearning chooses the stages of each job)")
+        if key not in STAGES:
+            raise ConfigError(f"stages.{key} is not a stage; the stages are {', '.join(STAGES)}")
+    if not any(stages.get(stage, False) for stage in STAGES):
+        raise ConfigError("stages.flat, stages.hrl and stages.peer are all false: nothing to run (in an experiment, "
+                          "method=flat, flat_qlearning, dp, dp_simulated, qlearning, dqn or ppo chooses the stages of "
+                          "each job)")
     abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
+    peer = _instantiate(cfg, "peer", "dqn, ppo") if stages.get("peer", False) else None
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:
         check_positive_int("threads", cfg.threads)
     library_path = _library_path(cfg, spacing, partition, pseudo, low_level) if stages.hrl else None
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
                  learner=low_level, abstract=abstract, hrl_track=track)
-    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
+    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps, peer)
 
 
 def _library_path(cfg: DictConfig, spacing: GridSpacing, partition: Partition, pseudo: PseudoReward,
@@ -264,6 +268,11 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
                 lib_ckpt = _checkpoint(cfg, Path(p.library_path.name).stem, {"library": str(p.library_path.name),
                                                                                "threads": cfg.threads})
                 results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
+        if p.peer is not None:
+            from ta_torch.peers import run_peer  # stable-baselines3 only where the stage runs
+
+            with progress.scope("peer"):
+                results["peer"] = run_peer(p.peer, p.track, out_dir, p.max_steps, board.scalar_fn("peer"))
         if cfg.stages.flat and cfg.stages.hrl:
             results["regret"] = regret(results["hrl"], results["flat"])
             results["speedup"] = speedup(results["hrl"], results["flat"])

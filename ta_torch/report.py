@@ -1,17 +1,20 @@
-"""Reports over a Hydra sweep: the paper's Tables 1-2, the coarseness study, transfer, the random-track benchmark and
-the paper's own pipeline, each over any number of seeds.
+"""Reports over a Hydra sweep: the paper's Tables 1-2, the coarseness study, transfer, the random-track benchmark,
+the paper's own pipeline and the deep-RL peers, each over any number of seeds.
 
-    python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer|transfer_random|paper_method]
-                              [--baseline PATH ...]
+    python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer|transfer_random|paper_method|
+                              peers] [--baseline PATH ...]
 
 reads every ``results.json`` under the sweep directory (one per job) and writes, into that directory,
 ``report_<kind>.md`` (Markdown tables, printed too), one CSV per table, ``jobs.csv`` (one row per job, every number
-the tables aggregate) and the kind's figure (``learners.png``, ``coarseness.png`` or ``transfer_random.png``).
+the tables aggregate) and the kind's figure (``learners.png``, ``coarseness.png`` or ``transfer_random.png``; the
+peers report is one table, ``peers.csv``, without a figure).
 
-Jobs are grouped by what they ran: the track, the partition and the *method* (``conf/method``): the flat baseline,
-or the HRL stage with its abstract learner, told apart by what the job recorded (``hrl.abstract``): ``dp`` (the DP on
-the stored option model), ``dp_simulated`` (the DP with ``precompute=false``) or ``qlearning`` (Algorithm 1). The
-jobs of a group are its seeds: a cell over one job is that job's number; over several it reads
+Jobs are grouped by what they ran: the track, the partition and the *method* (``conf/method``): the flat baseline
+(``flat``; ``method=flat`` and ``method=flat_qlearning`` are told apart by their flat learner), the HRL stage with its
+abstract learner, told apart by what the job recorded (``hrl.abstract``): ``dp`` (the DP on the stored option model),
+``dp_simulated`` (the DP with ``precompute=false``) or ``qlearning`` (Algorithm 1), or a deep agent of the peer stage
+(``dqn``, ``ppo``: ``peer.agent``).
+The jobs of a group are its seeds: a cell over one job is that job's number; over several it reads
 ``mean ± sd (min-max)`` (sd: the sample standard deviation), and a ``finished`` column counts the laps that finished.
 A lap that did not finish reads ``not finished``, never a number, and takes no part in a mean; a stage switched off
 reads ``off``.
@@ -44,7 +47,7 @@ from ta_torch.track import STANDARD_TRACKS, closes
 
 log = logging.getLogger("ta_torch.report")
 
-KINDS = ("tables", "coarseness", "transfer", "transfer_random", "paper_method")
+KINDS = ("tables", "coarseness", "transfer", "transfer_random", "paper_method", "peers")
 # The paper's Table 1 (baseline: steps, CPU s) and Table 2 (HRL: steps, CPU s, regret, speed-up).
 PAPER_BASELINE = {"m1": (20, 600.0), "m2": (75, 3350.0), "m3": (100, 5910.0), "m4": (211, 24220.0)}
 PAPER_HRL = {"m1": (23, 60.0, 0.13, 10.0), "m2": (94, 350.0, 0.20, 10.0), "m3": (122, 490.0, 0.18, 12.0),
@@ -53,9 +56,12 @@ _TRACK_NAMES = {tiles: name for name, tiles in STANDARD_TRACKS.items()}
 NOT_FINISHED, OFF, NONE, NOT_RUN = "not finished", "off", "-", "not run"
 # What a job ran (conf/method/*.yaml), and its label in every table.
 METHODS = {"flat": "flat baseline", "dp": "DP, stored option model", "dp_simulated": "DP, options simulated per run",
-           "qlearning": "Algorithm 1"}
+           "qlearning": "Algorithm 1", "dqn": "DQN (SB3)", "ppo": "PPO (SB3)"}
 HRL_METHODS = ("dp", "dp_simulated", "qlearning")
-LEARNERS = {"ValueIteration": "value iteration", "QLearning": "Q-learning"}  # low_level._target_ -> label
+PEER_METHODS = ("dqn", "ppo")  # the peer stage's agents (conf/peer)
+# low_level._target_ (or the flat stage's recorded learner name) -> label
+LEARNERS = {"ValueIteration": "value iteration", "QLearning": "Q-learning", "value_iteration": "value iteration",
+            "qlearning": "Q-learning"}
 LONG_TRACK_TILES = 40  # the transfer benchmark reports the speed-up on tracks of at least this many tiles apart
 
 
@@ -89,10 +95,13 @@ class Job:
 
     @property
     def method(self) -> str:
-        """``flat`` for a job without an HRL stage, else its abstract learner (``METHODS``; another learner's name
-        as it recorded it)."""
+        """Its abstract learner for a job with an HRL stage (``METHODS``; another learner's name as it recorded it),
+        else the deep agent of its peer stage (``dqn``, ``ppo``), else ``flat`` (whichever its flat learner)."""
         hrl = self.stage("hrl")
         if hrl is None:
+            peer = self.stage("peer")
+            if peer is not None and self.stage("flat") is None:
+                return str(peer.get("agent", "peer"))
             return "flat"
         abstract = hrl.get("abstract") or self.config.get("abstract") or {}
         name = abstract.get("name") or str(abstract.get("_target_", "?")).rsplit(".", 1)[-1]
@@ -102,8 +111,11 @@ class Job:
 
     @property
     def flat_learner(self) -> str:
-        """The low-level learner of the flat baseline (and of the option library): a label, ``?`` if unrecorded."""
+        """The low-level learner of the flat baseline (and of the option library): a label from the config, else from
+        what the flat stage recorded (``flat.learner.name``), ``?`` if neither says."""
         target = str((self.config.get("low_level") or {}).get("_target_", "?")).rsplit(".", 1)[-1]
+        if target == "?":
+            target = str(((self.stage("flat") or {}).get("learner") or {}).get("name", "?"))
         return LEARNERS.get(target, target)
 
     def stage(self, name: str) -> dict | None:
@@ -257,7 +269,8 @@ class Row:
 def make_rows(jobs: list[Job], baselines: Baselines) -> list[Row]:
     rows = []
     for job in jobs:
-        source = baselines.source(job)
+        # a job with neither a flat nor an HRL stage (a deep agent) has no flat baseline to borrow
+        source = baselines.source(job) if job.stage("flat") is not None or job.stage("hrl") is not None else None
         flat_from = ("" if source is None else "own" if source is job else
                      source.path.name if source.path.parent == job.path.parent else str(source.path))
         rows.append(Row(job, job.track, job.method, job.seed, _partition_name(job), job.stage("hrl"),
@@ -344,11 +357,13 @@ FORMATS: dict[str, tuple[Callable[[float], str], Callable[[float], str], int]] =
     "seconds": (_num_seconds, _num_seconds, 4),
     "percent": (_num_percent, lambda v: f"{100 * v:.1f}%", 4),
     "times": (_num_times, _num_times, 3),
+    "count": (lambda v: f"{v:,.0f}", lambda v: f"{v:,.0f}", 1),  # environment steps: thousands separated
 }
 
 
 def _sd_text(kind: str, sd: float) -> str:
-    return {"steps": f"{sd:.1f}", "seconds": _num_seconds(sd), "percent": f"{100 * sd:.1f}", "times": f"{sd:.1f}"}[kind]
+    return {"steps": f"{sd:.1f}", "seconds": _num_seconds(sd), "percent": f"{100 * sd:.1f}", "times": f"{sd:.1f}",
+            "count": f"{sd:,.0f}"}[kind]
 
 
 def stat_cell(s: Stat, kind: str, missing: str = NONE) -> Cell:
@@ -424,7 +439,8 @@ def _groups(rows: list[Row], key: Callable[[Row], tuple]) -> dict[tuple, list[Ro
 
 
 def _method_order(method: str) -> int:
-    return (["flat", *HRL_METHODS].index(method) if method in METHODS else len(METHODS))
+    order = ["flat", *HRL_METHODS, *PEER_METHODS]
+    return order.index(method) if method in order else len(order)
 
 
 def _by_track_and_method(rows: list[Row]) -> dict[tuple, list[Row]]:
@@ -736,9 +752,128 @@ def paper_method_report(rows: list[Row]) -> list[Table]:
     return [flat_table(rows), hrl_table(rows), table]
 
 
+# ---- the peers report: deep RL beside flat and hierarchical learning ----
+
+PEER_ROWS = ("value iteration (flat)", "HRL", "Q-learning (flat)", "dqn", "ppo")  # the peers table's row order
+
+
+@dataclass
+class PeerGroup:
+    """One row of the peers table: a track and what ran on it, over the sweep's jobs (``runs``: one dict per lap,
+    with ``steps``, ``finished``, ``cpu_s``; a deep agent's seeds are its runs)."""
+
+    track: str
+    method: str
+    stage: str  # "flat", "hrl" or "peer": the stage of the jobs it reads
+    rows: list[Row]
+    runs: list[dict]
+    env_steps: list[float | None]
+
+
+def _hrl_name(method: str) -> str:
+    """The peers table's name of an HRL stage: ``HRL``, its abstract learner named unless it is the DP on the stored
+    option model (the peers experiment's ``method=dp``)."""
+    return "HRL" if method == "dp" else f"HRL, {method_label(method)}"
+
+
+def _flat_env_steps(flat: dict) -> float | None:
+    """Q-learning counts its transitions (``updates``); value iteration simulates each node's 9 actions once."""
+    if (flat.get("learner") or {}).get("name") == "qlearning" or "updates" in flat:
+        return flat.get("updates")
+    return 9 * flat["nodes"] if "nodes" in flat else None
+
+
+def peers_groups(rows: list[Row]) -> list[PeerGroup]:
+    """The peers table's rows: per track, each flat learner that ran its own flat stage, each HRL stage (by abstract
+    learner), each deep agent; in ``PEER_ROWS`` order within a track, m1-m4 first."""
+    groups: dict[tuple[str, str], PeerGroup] = {}
+
+    def add(row: Row, method: str, stage: str, runs: list[dict], env_steps: list[float | None]) -> None:
+        group = groups.setdefault((row.track, method), PeerGroup(row.track, method, stage, [], [], []))
+        group.rows.append(row)
+        group.runs += runs
+        group.env_steps += env_steps
+
+    for r in rows:
+        flat, peer = r.job.stage("flat"), r.job.stage("peer")
+        if flat is not None:  # its own flat stage (a borrowed one is the lender's row)
+            add(r, f"{r.job.flat_learner} (flat)", "flat", [flat], [_flat_env_steps(flat)])
+        if r.hrl is not None:
+            add(r, _hrl_name(r.method), "hrl", [r.hrl], [None])  # library and model: the simulator as a model
+        if peer is not None:
+            add(r, str(peer.get("agent", "peer")), "peer", list(peer["runs"]),
+                [run.get("env_steps") for run in peer["runs"]])
+    order = {m: i for i, m in enumerate(PEER_ROWS)}
+    tracks = list(dict.fromkeys(r.track for r in rows))
+    return sorted(groups.values(), key=lambda g: (
+        g.track not in STANDARD_TRACKS, g.track if g.track in STANDARD_TRACKS else "", tracks.index(g.track),
+        order.get(g.method, len(order)), g.method))  # m1-m4 by name, then the other tracks as the sweep ran them
+
+
+def _predict_cell(runs: list[dict]) -> Cell:
+    """SB3's plain ``predict(deterministic=True)`` laps of a deep agent: ``finished/runs: their steps``."""
+    plain_laps = [run["predict"] for run in runs if "predict" in run]
+    if not plain_laps:
+        return Cell(NONE, ("",))
+    done = [s for s in (_finished_steps(p) for p in plain_laps) if s is not None]
+    steps = stat_cell(stat(done), "steps")
+    text = f"{len(done)}/{len(plain_laps)}" + (f": {steps.text}" if done else "")
+    return Cell(text, (f"{len(done)}/{len(plain_laps)}",))
+
+
+def _budget_cell(peers: list[dict]) -> Cell:
+    budgets = {(b["env_steps"], b["cpu_s"]) for b in (p.get("budget") for p in peers) if b}
+    if not budgets:
+        return Cell(NONE, ("",))
+    text = "; ".join(f"{steps:,} steps, {cpu:.0f} s" for steps, cpu in sorted(budgets))
+    return Cell(text, (";".join(f"{steps};{cpu}" for steps, cpu in sorted(budgets)),))
+
+
+def peers_report(rows: list[Row]) -> list[Table]:
+    """The peers table (issue 13): lap steps (or not finished), laps finished, environment steps and CPU seconds per
+    track and method (DQN, PPO, flat Q-learning, flat value iteration and the HRL stage, its option library's and
+    option model's CPU time in columns of their own), the deep agents' budgets and SB3's plain ``predict`` laps, and
+    the HRL stage's regret and speed-up over the flat baseline of its own flat learner (``Baselines``)."""
+    table_rows, sources = [], {}
+    for g in peers_groups(rows):
+        hrl_rows = g.rows if g.stage == "hrl" else []
+        peers = [r.job.stage("peer") for r in g.rows] if g.stage == "peer" else []
+        for peer in peers:
+            if (peer.get("config") or {}).get("source"):
+                sources[g.method] = peer["config"]["source"]
+        table_rows.append([
+            plain(g.track), plain(g.method), steps_cell(g.runs), finished_cell(g.runs),
+            stat_cell(stat(g.env_steps), "count"), stat_cell(stat([run.get("cpu_s") for run in g.runs]), "seconds"),
+            stat_cell(stat([_library(r.hrl).get("cpu_s") for r in hrl_rows]), "seconds"),
+            stat_cell(stat([_model_cpu(r.hrl) for r in hrl_rows]), "seconds"),
+            stat_cell(stat([r.regret for r in hrl_rows]), "percent"),
+            stat_cell(stat([r.speedup for r in hrl_rows]), "times"),
+            _budget_cell(peers), _predict_cell(g.runs if peers else []),
+        ])
+    note = ("Lap steps: the greedy lap from the SPEC start state (over the laps that finished). CPU s: process CPU of "
+            "learning (per seed for the deep agents; the HRL row is the abstract stage, its option library and option "
+            "model are the next columns). Environment steps: transitions the learner took (Q-learning's updates, the "
+            "deep agents' steps per seed); value iteration's are the simulated node-action pairs (9 x nodes, once "
+            "each); HRL's library and model are learned from the simulator as a model, not counted. Regret and "
+            "speed-up: the HRL lap against the flat baseline of the same track, seed and flat learner (the library's "
+            "learner). The deep agents' laps follow the rule of every greedy policy here (a stopped car may not stay "
+            "stopped, nor speed up straight into a wall); the last column is SB3's plain predict(deterministic=True) "
+            "from the same start.")
+    if sources:
+        note += " Hyper-parameters: " + "; ".join(f"{m}: {src}" for m, src in sorted(sources.items())) + "."
+    note += " " + _borrowed_note(rows)
+    return [Table("Peers: deep RL beside flat and hierarchical learning",
+                  ["track", "method", "lap steps", "laps finished", "env steps", "CPU s", "library CPU s",
+                   "option model CPU s", "regret", "speed-up", "budget (per seed)", "SB3 predict laps finished"],
+                  table_rows, "peers.csv", note)]
+
+
 def detect_kind(jobs: list[Job]) -> str:
-    """``coarseness`` when partitions differ, ``tables`` when every track is a standard one, ``transfer_random``
-    when every track is a random one (``conf/track/random.yaml``), else ``transfer``."""
+    """``peers`` when a job has a peer stage, ``coarseness`` when partitions differ, ``tables`` when every track is a
+    standard one, ``transfer_random`` when every track is a random one (``conf/track/random.yaml``), else
+    ``transfer``."""
+    if any(j.stage("peer") for j in jobs):
+        return "peers"
     partitions = {_partition_name(j) for j in jobs if j.stage("hrl")}
     if len(partitions) > 1:
         return "coarseness"
@@ -792,7 +927,8 @@ def write_report(sweep_dir: Path | str, kind: str = "auto", baseline: list[Path 
         raise ValueError(f"report kind {kind!r} is unknown; choose one of auto, {', '.join(KINDS)}")
     rows = make_rows(jobs, Baselines(jobs, _baseline_jobs(list(baseline))))
     tables = {"tables": tables_report, "coarseness": coarseness_report, "transfer": transfer_report,
-              "transfer_random": transfer_random_report, "paper_method": paper_method_report}[kind](rows)
+              "transfer_random": transfer_random_report, "paper_method": paper_method_report,
+              "peers": peers_report}[kind](rows)
     seeds = sorted({r.seed for r in rows if r.seed is not None})
     parts = [f"# {kind} report: {sweep_dir}", "",
              f"{len(jobs)} jobs with results" + (f", seeds {_compact(seeds)}." if seeds else ".")
@@ -816,6 +952,8 @@ def _figure(kind: str, rows: list[Row], sweep_dir: Path) -> str:
     """Draw the kind's figure into ``sweep_dir``; its Markdown link ("" when there is nothing to draw)."""
     from ta_torch import plots  # matplotlib only when a report is written
 
+    if kind == "peers":  # one table, no figure
+        return ""
     if kind == "coarseness":
         plots.coarseness_figure(coarseness_rows(rows), sweep_dir / "coarseness.png")
         return "![coarseness](coarseness.png)\n"

@@ -12,7 +12,7 @@ from reference_sim import replay_trajectory
 from ta_torch.app import CONF_DIR, plan, run
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
-          for name in ("track", "low_level", "partition", "abstract")}
+          for name in ("track", "low_level", "partition", "abstract", "peer", "method")}
 TINY = ["grid.dx=0.25", "grid.dy=0.25", "partition=single", "threads=1", "figures=false"]
 
 
@@ -23,9 +23,14 @@ def _cfg(overrides):
 
 @pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts if o != "custom"])
 def test_every_config_group_option_composes_and_plans(group, option):
-    cfg = _cfg([f"{group}={option}"])
+    # method (the peers experiment's rows) is not in the root defaults; a peer agent is built when its stage is on
+    extra = {"peer": ["stages.peer=true"]}.get(group, [])
+    cfg = _cfg([f"{'+' if group == 'method' else ''}{group}={option}", *extra])
     p = plan(cfg)
     assert p.track.n_tiles >= 1
+    assert (p.peer is not None) == bool(cfg.stages.peer)
+    if group == "peer":
+        assert p.peer.algo == option
 
 
 def test_custom_track_takes_any_tile_string():
@@ -78,9 +83,28 @@ def test_transfer_reuses_the_library_without_relearning(tmp_path):
     assert second["hrl"]["finished"]
 
 
+# method: (stages flat, hrl, peer), flat learner, abstract learner (None: no HRL stage), peer agent
+METHODS = {"flat": ((True, False, False), "ValueIteration", None, None),
+           "flat_qlearning": ((True, False, False), "QLearning", None, None),
+           "dp": ((False, True, False), "ValueIteration", "AbstractDP", None),
+           "dp_simulated": ((False, True, False), "ValueIteration", "AbstractDP", None),
+           "qlearning": ((False, True, False), "ValueIteration", "AbstractQLearning", None),
+           "dqn": ((False, False, True), "ValueIteration", None, "dqn"),
+           "ppo": ((False, False, True), "ValueIteration", None, "ppo")}
+
+
+def test_the_method_group_is_the_merged_one():
+    assert sorted(p.stem for p in (Path(CONF_DIR) / "method").glob("*.yaml")) == sorted(METHODS)
+
+
 @pytest.mark.parametrize("method", sorted(p.stem for p in (Path(CONF_DIR) / "method").glob("*.yaml")))
 def test_every_method_composes_and_plans(method):
     cfg = _cfg([f"+method={method}"])
     p = plan(cfg)
-    assert (cfg.stages.flat, cfg.stages.hrl) == ((True, False) if method == "flat" else (False, True))
-    assert (p.abstract is None) == (method == "flat")
+    stages, learner, abstract, peer = METHODS[method]
+    assert (cfg.stages.flat, cfg.stages.hrl, cfg.stages.peer) == stages
+    assert type(p.low_level).__name__ == learner
+    assert (None if p.abstract is None else type(p.abstract).__name__) == abstract
+    assert (None if p.peer is None else p.peer.algo) == peer
+    if method == "dp_simulated":
+        assert p.abstract.precompute is False

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from ta_torch import bench
@@ -14,10 +15,10 @@ from ta_torch.track import make_track
 def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
-            "--target-s", "0.001", "--out", str(out)]
+            "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -32,8 +33,33 @@ def test_bench_quick_smoke(tmp_path, capsys):
                 "ratio"):
         assert interp[key] > 0
     assert interp["max_abs_diff"] < 1e-4  # both read the same grid
+    a1 = results["algorithm1"]
+    assert a1["n"] == 32 and a1["library"] == "random 1x1x1" and a1["car_steps"] == 32 * 4
+    assert a1["algorithm1_car_steps_per_s"] > 0 and a1["ratio"] == a1["algorithm1_car_steps_per_s"] / a1[
+        "sim_car_steps_per_s"]
+    envs = results["envs"]
+    assert envs["n"] == 16 and envs["track"] == "m4" and envs["vector_env_steps_per_s"] > 0
+    assert envs["ratio"] == envs["vector_env_steps_per_s"] / envs["sync_vector_env_steps_per_s"]
     table = capsys.readouterr().out
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
+    assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
+    assert "| AbstractQLearning.learn, explore phase | 32 |" in table
+
+
+def test_bench_only_runs_the_sections_asked_for(tmp_path, capsys):
+    results = bench.main(["--quick", "--only", "envs", "--envs", "8", "--target-s", "0.001",
+                          "--out", str(tmp_path / "b.json")])
+    assert set(results) == {"meta", "envs"} and results["meta"]["sections"] == ["envs"]
+    assert "TrackSim" not in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="unknown section 'gpu'"):
+        bench.main(["--only", "gpu", "--out", str(tmp_path / "c.json")])
+    quick = ["--quick", "--no-compile", "--sizes", "8", "--target-s", "0.001", "--envs", "8", "--a1-cars", "16",
+             "--a1-steps", "2"]
+    results = bench.main([*quick, "--only", "sim,envs,algorithm1", "--out", str(tmp_path / "d.json")])
+    assert set(results) == {"meta", "sim", "envs", "algorithm1"}
+    assert results["meta"]["sections"] == ["sim", "envs", "algorithm1"]
+    results = bench.main([*quick, "--only", "sim,algorithm1", "--no-algorithm1", "--out", str(tmp_path / "e.json")])
+    assert set(results) == {"meta", "sim"} and results["meta"]["sections"] == ["sim"]
 
 
 def test_sample_cars_are_inside_their_tiles():

@@ -47,7 +47,7 @@ BAD_CONFIGS = [
     case(["track=random", "track.n_tiles=13", "track.closed=true"], ValueError,
          r"track\.closed=true: no closed track has 13 tiles \(a lap has an even number of tiles, 4 or more\)"),
     case(["stages.flat=false", "stages.hrl=false"], ValueError,
-         r"stages\.flat and stages\.hrl are both false: nothing to run"),
+         r"stages\.flat, stages\.hrl and stages\.peer are all false: nothing to run"),
     case(["track=random", "track.seed=x"], ValueError, r"track\.seed must be a whole number; got 'x'"),
     # partition
     case("partition.n_u=0", ValueError, r"partition\.n_u must be a positive integer \(1, 2, \.\.\.\); got 0"),
@@ -86,7 +86,7 @@ BAD_CONFIGS = [
          r"the abstract stage needs about [\d.]+ GiB .* use fewer cars \(abstract\.n_cars\)"),
     # everything else
     case("pseudo_reward.mode=weird", ValueError, r"pseudo_reward\.mode must be 'graded' or 'constant'; got 'weird'"),
-    case("+stages.unknown=true", ValueError, r"stages\.unknown is not a stage; the stages are flat and hrl"),
+    case("+stages.unknown=true", ValueError, r"stages\.unknown is not a stage; the stages are flat, hrl, peer"),
     case("threads=0", ValueError, r"threads must be a positive integer \(1, 2, \.\.\.\); got 0"),
 ]
 

@@ -70,7 +70,7 @@ def _csv(path: Path) -> list[dict]:
 
 def test_every_experiment_file_holds_only_global_overrides():
     assert set(EXPERIMENTS) == {"paper_tables", "seeds", "paper_method", "coarseness", "transfer", "transfer_random",
-                                "tune_random"}
+                                "tune_random", "peers"}
     for name in EXPERIMENTS:
         text = (Path(ta_torch.app.CONF_DIR) / "experiment" / f"{name}.yaml").read_text()
         assert text.startswith("# @package _global_\n"), name
