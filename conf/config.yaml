@@ -26,6 +26,11 @@ pseudo_reward:
 eval:
   max_steps: 2000        # a greedy lap not finished by then counts as failed
 
+controller:              # how the HRL policy drives its lap (policy.HRLController; results.json: hrl.drive_cpu_s)
+  lookahead: 2           # at each tile entry every option is run on the track this many tiles ahead (0: argmin V + C)
+  expand: 8              # the best first options run a tile further
+  slack: 10              # a simulated option is cut off this many steps after its true cost predicts
+
 library:
   dir: outputs/libraries   # where learned option libraries are kept and reused
   path: null             # an explicit library file (transfer); null: dir / name-from-hash

@@ -11,7 +11,7 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -33,7 +33,7 @@ from ta_torch.memory import check_memory
 from ta_torch.option_model import model_dir, obtain_model, track_contexts
 from ta_torch.options import learn_library
 from ta_torch.partition import Partition, PseudoReward
-from ta_torch.policy import HRLController
+from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.tb import Board
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
@@ -53,6 +53,7 @@ class Plan:
     abstract: AbstractLearner | None
     library_path: Path | None
     max_steps: int
+    controller: ControllerSettings
 
 
 def _instantiate(cfg: DictConfig, group: str, choices: str):
@@ -113,7 +114,8 @@ def plan(cfg: DictConfig) -> Plan:
     library_path = _library_path(cfg, spacing, partition, pseudo, low_level) if stages.hrl else None
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
                  learner=low_level, abstract=abstract, hrl_track=track)
-    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps)
+    controller = ControllerSettings(**OmegaConf.select(cfg, "controller", default={}))
+    return Plan(track, spacing, partition, pseudo, low_level, abstract, library_path, max_steps, controller)
 
 
 def _library_path(cfg: DictConfig, spacing: GridSpacing, partition: Partition, pseudo: PseudoReward,
@@ -225,8 +227,8 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
     model, model_info = obtain_option_model(p, library)
     result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
     _check_finite("abstract", result.policy.completion)
-    controller = HRLController(result.policy, p.abstract.option_step_limit)
-    lap = drive(p.track, controller, "hrl", p.max_steps)
+    controller = HRLController(result.policy, p.abstract.option_step_limit, p.controller, p.abstract.failure_cost)
+    lap, drive_times = _timed(lambda: drive(p.track, controller, "hrl", p.max_steps))
     lap.save(out_dir / "trajectories" / "hrl.json")
     _log_lap(board, "hrl", lap)
     log.info("hrl: %s, abstract stage %.2f s CPU", lap.steps if lap.finished else "not finished", times["cpu_s"])
@@ -236,6 +238,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
+        "drive_cpu_s": drive_times["cpu_s"], "controller": asdict(p.controller),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
         "decisions": controller.decisions().to_json(),
     }

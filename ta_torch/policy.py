@@ -17,7 +17,8 @@ from typing import NamedTuple
 
 import torch
 
-from ta_torch.options import OptionExecutor
+from ta_torch.errors import ConfigError, check_positive_int
+from ta_torch.options import OptionExecutor, run_options
 
 
 @dataclass
@@ -76,8 +77,73 @@ class Decisions(NamedTuple):
         return out
 
 
+def lookahead_scores(policy: AbstractPolicy, state: torch.Tensor, tile: torch.Tensor, depth: int, expand: int,
+                     slack: int, step_limit: int, failure_cost: float) -> torch.Tensor:
+    """``(N, G)``: every option's cost to the finish from cars at tile entries, found by running the options on the
+    track (``options.run_options``) ``depth`` tiles ahead and reading the learned values beyond.
+
+    Depth 1: ``Q(s, g) = steps_g(s) + min_g' [V_g'(s'_g) + C(k + 1, c'_g, g')]``, with ``s'_g`` where option ``g``
+    really ends from ``s`` (0 past the finish, ``failure_cost`` when it is cut off ``slack`` steps after its true
+    cost predicts, or at ``step_limit``). Depth 2 replaces the ``min`` of the ``expand`` best options by running
+    every option of the next tile from ``s'_g`` in turn. Options that cannot finish in time score ``inf``. So the
+    choice depends on the entry state itself, not only on its cell, and on the options' realised steps.
+    """
+    n, g = state.shape[0], policy.completion.shape[2]
+    n_tiles = policy.completion.shape[0]
+    executor = policy.executor
+    costs = executor.true_costs(state, tile)  # (N, G)
+    limit = (costs.reshape(-1).ceil() + slack).clamp(max=step_limit).long()
+    limit = torch.where(costs.reshape(-1) >= step_limit, 0, limit)  # not run: it cannot finish in time
+    ran = run_options(executor, state.repeat_interleave(g, 0), tile.repeat_interleave(g), torch.arange(g).repeat(n),
+                      limit)
+    going = ~ran.finished & ~ran.failed & (limit > 0)
+    onward = torch.where(ran.finished, 0.0, failure_cost)
+    idx = going.nonzero().flatten()
+    if len(idx):
+        end, nxt = ran.state.index_select(0, idx), ran.tile.index_select(0, idx).clamp(max=n_tiles - 1)
+        cell = executor.exit_cell(end, tile.repeat_interleave(g).index_select(0, idx))
+        value = policy.scores(end, nxt, cell).amin(1)  # depth 1: the learned values beyond
+        if depth > 1:
+            first = (ran.steps.float() + onward.index_copy(0, idx, value)).masked_fill(limit == 0, float("inf"))
+            best = first.view(n, g).argsort(dim=1, stable=True)[:, :expand] + torch.arange(n)[:, None] * g
+            sub = torch.isin(idx, best.reshape(-1)).nonzero().flatten()
+            if len(sub):
+                value = value.index_copy(0, sub, lookahead_scores(
+                    policy, end.index_select(0, sub), nxt.index_select(0, sub), depth - 1, expand, slack, step_limit,
+                    failure_cost).amin(1))
+        onward = onward.index_copy(0, idx, value)
+    q = (ran.steps.float() + onward).masked_fill(limit == 0, float("inf"))
+    return q.view(n, g)
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    """How the HRL controller chooses options (config ``controller``; see ``lookahead_scores``).
+
+    Attributes:
+        lookahead: tiles each option is run ahead on the track at a tile entry (0: ``argmin_g V_g(s) + C(k, c, g)``).
+        expand: at depth 2 and beyond, the best options run a tile further.
+        slack: a simulated option is cut off this many steps after its true cost predicts.
+    """
+
+    lookahead: int = 2
+    expand: int = 8
+    slack: int = 10
+
+    def __post_init__(self):
+        if not isinstance(self.lookahead, int) or isinstance(self.lookahead, bool) or not 0 <= self.lookahead <= 3:
+            raise ConfigError(f"controller.lookahead must be 0, 1, 2 or 3 tiles; got {self.lookahead!r}")
+        check_positive_int("controller.expand", self.expand)
+        if not isinstance(self.slack, int) or isinstance(self.slack, bool) or self.slack < 0:
+            raise ConfigError(f"controller.slack must be an integer >= 0 (steps); got {self.slack!r}")
+
+
 class HRLController:
     """Greedy hierarchical execution: pick an option at each tile entry, follow it until the tile changes.
+
+    With ``settings.lookahead=0`` a car picks ``argmin_g V_g(s) + C(k, c, g)`` (SPEC section 5); with a lookahead of
+    1 or more tiles it picks the least ``lookahead_scores``: each option run on the track from where the car is,
+    the learned values beyond.
 
     An option still running after ``option_step_limit`` steps in its tile is cut off as failed (SPEC 4): the car
     then picks again from where it is, among the options of that tile that have not failed it yet.
@@ -86,10 +152,12 @@ class HRLController:
     cell, option, its predicted cost and completion, and afterwards the steps it took.
     """
 
-    def __init__(self, policy: AbstractPolicy, option_step_limit: int):
+    def __init__(self, policy: AbstractPolicy, option_step_limit: int,
+                 settings: ControllerSettings = ControllerSettings(lookahead=0), failure_cost: float = 1000.0):
         self.policy = policy
         self.executor = policy.executor
         self.option_step_limit = option_step_limit
+        self.settings, self.failure_cost = settings, failure_cost
 
     def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None:
         self.tile = torch.full_like(tile, -1)
@@ -117,6 +185,11 @@ class HRLController:
         if bool(decide.any()):
             cost, completion = self.policy.parts(state, tile, self.cell)
             scores = cost + completion  # AbstractPolicy.scores, its parts kept for the record
+            if self.settings.lookahead > 0:
+                idx, st = decide.nonzero().flatten(), self.settings
+                scores = scores.index_copy(0, idx, lookahead_scores(
+                    self.policy, state.index_select(0, idx), tile.index_select(0, idx), st.lookahead, st.expand,
+                    st.slack, self.option_step_limit, self.failure_cost))
             chosen = scores.masked_fill(self.failed, float("inf")).argmin(1)
             self.goal = torch.where(decide, chosen, self.goal)
             self.age = torch.where(decide, 0, self.age)

@@ -18,7 +18,11 @@ def random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
     return options.random_library(GridSpacing(dx=0.25, dy=0.25), partition, torch.Generator().manual_seed(seed))
 
 
+SMALL_SPACING = GridSpacing(dx=0.1, dy=0.1)  # 0.1 m divides a step of 0.4 m: straight paths stay on grid nodes
+
+
 @functools.cache
 def small_library() -> OptionLibrary:
-    """A library learned by value iteration on a 0.125 m grid with 3 x 1 x 1 goal sets (learned once per session)."""
-    return learn_library(GridSpacing(dx=0.125, dy=0.125), Partition(3, 1, 1), PseudoReward(), ValueIteration())
+    """A library learned by value iteration on a 0.1 m grid with 3 x 1 x 1 goal sets (lateral thirds of the exit
+    edge), learned once per session."""
+    return learn_library(SMALL_SPACING, Partition(3, 1, 1), PseudoReward(), ValueIteration())

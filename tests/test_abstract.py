@@ -36,7 +36,7 @@ def test_abstract_qlearning_learns_a_lap_that_replays():
     track = make_track("SSLSS")
     learner = AbstractQLearning(n_cars=256, explore_cars=256, seed=2)
     result = learner.learn(track, small_library())
-    assert result.stats["laps"] > 0
+    assert result.stats["finishes"] > 0
     lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
 

@@ -13,34 +13,23 @@ import math
 
 import pytest
 import torch
+from libraries import small_library
 
 from ta_torch.abstract import AbstractDP, AbstractQLearning
-from ta_torch.domain import GridSpacing
 from ta_torch.evaluate import drive
-from ta_torch.learners import ValueIteration
 from ta_torch.option_model import ContextModel, ModelSettings, entry_band
-from ta_torch.options import learn_library
-from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import HRLController
 from ta_torch.sim import start_states
 from ta_torch.track import make_track
 
-EXACT = GridSpacing(dx=0.1, dy=0.1)  # 0.1 m divides a step of 0.4 m: straight paths stay on grid nodes
-
-
-@functools.cache
-def exact_library():
-    """Value iteration on the 0.1 m grid, 3 x 1 x 1 goal sets (lateral thirds of the exit edge)."""
-    return learn_library(EXACT, Partition(3, 1, 1), PseudoReward(), ValueIteration())
-
 
 @functools.cache
 def learned(tiles: str, learner: str, seed: int = 0):
-    """A track, its abstract learner's result on ``exact_library`` and the lap its controller drives."""
+    """A track, its abstract learner's result on ``small_library`` and the lap its controller drives."""
     track = make_track(tiles)
     abstract = (AbstractDP(seed=seed, precompute=False) if learner == "dp"
                 else AbstractQLearning(n_cars=1024, explore_cars=512, seed=seed))
-    result = abstract.learn(track, exact_library())
+    result = abstract.learn(track, small_library())
     lap = drive(track, HRLController(result.policy, abstract.option_step_limit), "hrl", 500)
     start, tile = start_states(track, 1)
     predicted = float(result.policy.entry_value(start, tile, torch.zeros(1, dtype=torch.long))[0])
@@ -51,7 +40,7 @@ def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
     """Broken on purpose by freezing value iteration's true costs at their start values: they are then no longer
     the steps an option takes. Down the middle of a straight at top speed, the centre goal's option goes straight
     on: from x it takes ``floor((1 - x) / 0.4) + 1`` steps, exactly, and every node on its way is a grid node."""
-    opts = exact_library().sets["S"]
+    opts = small_library().sets["S"]
     grid = opts.grid
     x = torch.arange(0.0, 1.0001, 0.1, dtype=torch.float64)
     local = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x), torch.full_like(x, 0.4)], 1)
@@ -77,7 +66,7 @@ def test_the_onward_values_the_dp_reads_are_true_costs_not_pseudo_costs():
     """Broken on purpose by having the option model's onward values read the pseudo-reward-polluted values (the
     least action cost of ``q``) instead of the true costs ``v_true``: the two differ by the pseudo-reward wherever
     an option cannot reach its own cell, and the DP must read the true ones (SPEC section 4)."""
-    library = exact_library()
+    library = small_library()
     model = ContextModel("SS", library, ModelSettings())
     local, key = entry_band(model.grid)
     out = model.lookup(local[:300], key[:300])

@@ -73,3 +73,50 @@ def test_decisions_are_recorded_per_car_in_a_batch():
         mine = d.car == car
         assert int(d.steps[mine].sum()) == 12 and d.step[mine][0] == 0
         assert (d.step[mine].diff() > 0).all()
+
+
+def test_lookahead_scores_are_the_realised_steps_plus_the_values_beyond():
+    """Depth 1, against a reference that runs each option alone from the car's state and reads the policy's value at
+    its end: the same numbers. Depth 2 is never worse than what depth 1 predicts for the expanded options' ends."""
+    from reference_sim import replay_trajectory
+
+    from ta_torch.options import run_options
+    from ta_torch.policy import ControllerSettings, lookahead_scores
+
+    track = make_track("SSLSRSS")
+    learner = AbstractDP(samples_per_cell=2)
+    policy = learner.learn(track, small_library()).policy
+    ex = policy.executor
+    state, tile = TrackSim(track).start(1)
+    q1 = lookahead_scores(policy, state, tile, 1, 8, 10, 100, 1000.0)[0]
+    costs = ex.true_costs(state, tile)[0]
+    for g in range(len(costs)):
+        if costs[g] >= 100:
+            assert q1[g] == float("inf")
+            continue
+        limit = min(100, int(costs[g].ceil()) + 10)
+        ran = run_options(ex, state, tile, torch.tensor([g]), limit)
+        if bool(ran.failed[0]):
+            want = float(ran.steps[0]) + 1000.0
+        else:
+            cell = ex.exit_cell(ran.state, tile)
+            want = float(ran.steps[0]) + float(policy.entry_value(ran.state, ran.tile, cell)[0])
+        assert abs(float(q1[g]) - want) < 1e-4, (g, float(q1[g]), want)
+    q2 = lookahead_scores(policy, state, tile, 2, 4, 10, 100, 1000.0)[0]
+    assert bool(torch.isfinite(q2).any()) and float(q2.min()) >= 0
+    for settings in (ControllerSettings(lookahead=1), ControllerSettings(lookahead=2, expand=4)):
+        lap = drive(track, HRLController(policy, learner.option_step_limit, settings), "hrl", 400)
+        assert lap.finished and replay_trajectory(lap.to_json()) is None
+
+
+def test_controller_settings_are_validated():
+    import pytest
+
+    from ta_torch.errors import ConfigError
+    from ta_torch.policy import ControllerSettings
+
+    for bad, match in (({"lookahead": 4}, "controller.lookahead must be 0, 1, 2 or 3"),
+                       ({"expand": 0}, "controller.expand must be a positive integer"),
+                       ({"slack": -1}, "controller.slack must be an integer >= 0")):
+        with pytest.raises(ConfigError, match=match):
+            ControllerSettings(**bad)

@@ -3,15 +3,15 @@ _target_: ta_torch.abstract.AbstractQLearning
 n_cars: 8192             # cars at once in the sweep (and the laps)
 explore_cars: 2048       # cars at once while exploring
 explore_steps: 600       # explore: at most this many batched steps ...
-explore_window: 4        # ... restarting cars at entries of the last tiles reached ...
+explore_window: 2        # ... restarting cars at entries of the last tiles reached ...
 min_entries: 24          # ... until every tile has this many recorded entry states
-samples_per_cell: 3      # entry states recorded per (tile, goal cell)
+samples_per_cell: 4      # entry states recorded per (tile, goal cell)
 sweep_options: 8         # sweep: options run from each entry, the best ranked (null: every one in time)
 sweep_lag: 0.1           # a tile's sweep starts when this share of the next tile's option runs is still running
 prune_margin: null       # steps: the sweep skips options this much slower than the fastest from an entry
 lap_steps: 0             # laps from the start after the sweep (epsilon from epsilon_start to epsilon_end)
 alpha: 0.1               # floor of the step size: alpha_n = max(alpha, 1 / n)
-epsilon_explore: 1.0     # exploration while exploring
+epsilon_explore: 0.5     # exploration while exploring
 epsilon_start: 0.2
 epsilon_end: 0.0
 start_share: 0.2         # explore restarts at the SPEC start state (the others at recorded entries)

@@ -161,12 +161,12 @@ class AbstractQLearning:
     n_cars: int = 8192
     explore_cars: int = 2048
     explore_steps: int = 600
-    explore_window: int = 4
+    explore_window: int = 2
     min_entries: int = 24
-    samples_per_cell: int = 3
+    samples_per_cell: int = 4
     lap_steps: int = 0
     alpha: float = 0.1
-    epsilon_explore: float = 1.0
+    epsilon_explore: float = 0.5
     epsilon_start: float = 0.2
     epsilon_end: float = 0.0
     start_share: float = 0.2
@@ -365,8 +365,10 @@ class _Run:
         ``sweep_lag`` of the next tile's are still running (the slowest options, which rarely set the targets), and
         the cars run their one option to its end (a loop over time, batched over every running job)."""
         lrn = self.learner
+        if lrn.sweep_options == 0:
+            return
         k = self.sizes[0] - 1
-        cars, launched = self._jobs(k), None
+        cars = self._jobs(k)
         launched = len(cars.tile)
         while len(cars.tile) or k > 0:
             while k > 0 and int((cars.tile == k).sum()) <= lrn.sweep_lag * launched:
