@@ -6,11 +6,15 @@ the same instance.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, fields
+from types import SimpleNamespace
 
+from omegaconf import OmegaConf
+
+from ta_torch.domain import OptionDomain
 from ta_torch.errors import UserError, check_positive_int, check_rates
 from ta_torch.learners.base import LowLevelResult, no_log
-from ta_torch.learners.qlearning import q_learning
+from ta_torch.learners.qlearning import BOOTSTRAPS, STARTS, q_learning
 from ta_torch.learners.value_iteration import value_iteration
 
 
@@ -42,7 +46,11 @@ class ValueIteration:
 
 @dataclass
 class QLearning:
-    """Epsilon-greedy batched Q-learning on interpolated Q-grids (see ``q_learning``)."""
+    """Epsilon-greedy batched Q-learning on interpolated Q-grids (see ``q_learning``).
+
+    The fields are the flat baseline's settings. ``options`` holds the settings that differ for option domains
+    (the library): its keys are field names and replace those fields there (e.g. ``{"starts": "nodes"}``).
+    """
 
     n_cars: int = 4096
     n_steps: int = 300
@@ -54,25 +62,50 @@ class QLearning:
     window: int = 2
     refresh: float = 0.1
     start_share: float = 0.0
+    starts: str = "jitter"
+    sweep: float = 0.0
+    bootstrap: str = "actions"
     seed: int = 0
+    options: dict = field(default_factory=dict)
 
     def __post_init__(self):
-        for key in ("n_cars", "n_steps", "rollout_len", "window"):
-            check_positive_int(f"low_level.{key}", getattr(self, key), LearnerError)
-        if not isinstance(self.steps_per_tile, int) or isinstance(self.steps_per_tile, bool) or self.steps_per_tile < 0:
-            raise LearnerError(f"low_level.steps_per_tile must be an integer >= 0; got {self.steps_per_tile!r}")
-        for key in ("refresh", "start_share"):
-            if not 0 <= getattr(self, key) <= 1:
-                raise LearnerError(f"low_level.{key} must be in [0, 1]; got {getattr(self, key)}")
-        check_rates("low_level", self, LearnerError)
+        if not isinstance(self.options, dict):  # a Hydra DictConfig
+            self.options = OmegaConf.to_container(self.options, resolve=True) if self.options is not None else {}
+        names = [f.name for f in fields(self) if f.name != "options"]
+        for key in self.options:
+            if key not in names:
+                raise LearnerError(f"low_level.options.{key} is not a Q-learning setting; the settings are "
+                                   f"{', '.join(names)}")
+        _check_qlearning("low_level", self.settings(for_options=False))
+        _check_qlearning("low_level.options", self.settings(for_options=True))
+
+    def settings(self, for_options: bool) -> dict:
+        """The keyword arguments of ``q_learning`` for the flat baseline or for option domains."""
+        base = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "options"}
+        return {**base, **self.options} if for_options else base
 
     def describe(self) -> dict:
         return {"name": "qlearning", **asdict(self)}
 
     def learn(self, domain, true_values: bool = False, log=no_log, checkpoint=None) -> LowLevelResult:
-        return q_learning(domain, self.n_cars, self.n_steps, self.alpha, self.epsilon_start, self.epsilon_end,
-                          self.rollout_len, self.steps_per_tile, self.window, self.refresh, self.start_share,
-                          true_values=true_values, seed=self.seed, log=log, checkpoint=checkpoint)
+        return q_learning(domain, **self.settings(isinstance(domain, OptionDomain)), true_values=true_values,
+                          log=log, checkpoint=checkpoint)
+
+
+def _check_qlearning(group: str, s: dict) -> None:
+    """Refuse Q-learning settings ``s`` that cannot run, naming the key as ``<group>.<key>``."""
+    for key in ("n_cars", "n_steps", "rollout_len", "window"):
+        check_positive_int(f"{group}.{key}", s[key], LearnerError)
+    steps = s["steps_per_tile"]
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+        raise LearnerError(f"{group}.steps_per_tile must be an integer >= 0; got {steps!r}")
+    for key in ("refresh", "start_share", "sweep"):
+        if not 0 <= s[key] <= 1:
+            raise LearnerError(f"{group}.{key} must be in [0, 1]; got {s[key]}")
+    for key, accepted in (("starts", STARTS), ("bootstrap", BOOTSTRAPS)):
+        if s[key] not in accepted:
+            raise LearnerError(f"{group}.{key} must be one of {', '.join(accepted)}; got {s[key]!r}")
+    check_rates(group, SimpleNamespace(**s), LearnerError)
 
 
 __all__ = ["LearnerError", "LowLevelResult", "QLearning", "ValueIteration"]

@@ -6,34 +6,54 @@ terminate or after ``rollout_len`` steps. Where they restart follows a backward 
 have them), then the whole domain (see ``q_learning``). Q-learning is off-policy and the dynamics do not
 depend on the goal, so every transition updates **all G goals** (their targets differ only at termination).
 
-Entries ``(node, action)`` that no transition has reached yet are *unknown*: they hold ``cap`` (no
-information: the greedy policy avoids them, exploration reaches them), the learner's own interpolation reads
-only the known corners (weights renormalised) and an entry's first update sets it to the weighted mean of its
-targets. So one car that gets through carries values back at once, instead of an optimistic zero that every
-one of the nine actions at all four corners must first be taught out of. TD errors reach the corners by
-their weights and simultaneous ones are reduced per entry (see ``q_learning``). Beside the (pseudo-)costs
+A TD target bootstraps from the node values ``V(n) = Q(n, a*(n))``, ``a*`` the greedy action at node ``n``,
+interpolated at the landing point: ``y = 1 + sum_c w_c V(c)``. That is the Bellman operator value iteration
+applies (``value_iteration``), so both learners have the same fixed point on the grid; the node values are
+kept beside ``Q`` and refreshed for every node an update touches, which makes a target a ``(C, G)`` read instead
+of a ``(C, A, G)`` one.
+
+Entries ``(node, action)`` that no transition has reached yet are *unknown* (``seen``): the learner's own
+interpolation reads only the known corners (weights renormalised), an entry's first update sets it to the
+weighted mean of its targets, and the ``Q`` returned holds ``cap`` there (no information: the greedy policy
+avoids them). So one car that gets through carries values back at once, instead of an optimistic zero that
+every one of the nine actions at all four corners must first be taught out of. TD errors reach the corners
+by their weights and simultaneous ones are reduced per entry (see ``q_learning``). Beside the (pseudo-)costs
 ``Q`` it learns ``Q_true``: the cost of the greedy policy of ``Q`` without pseudo-reward.
+
+Glossary: ``N`` cars, ``C`` corners of a point, ``M`` grid nodes, ``A`` actions, ``G`` goals; tables are
+node-major, ``(M, A, G)``, so that one corner's values for all goals (and actions) are one contiguous row.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, entry_sums
 from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log, node_stall_mask
-from ta_torch.sim import N_ACTIONS
+from ta_torch.sim import MAX_SPEED, N_ACTIONS
+
+KNOWN_WEIGHT = 1e-6  # a point is known when its known corners carry more than this share of its weight
+STARTS = ("jitter", "nodes")
+BOOTSTRAPS = ("actions", "nodes")
 
 
-def _explore(costs: torch.Tensor, speed: torch.Tensor, epsilon: float, generator: torch.Generator) -> torch.Tensor:
-    """Epsilon-greedy over the allowed actions: ``costs (N, A)`` -> ``(N,)``."""
+def _explore(costs: torch.Tensor, speed: torch.Tensor, epsilon: float, generator: torch.Generator,
+             uniform: torch.Tensor | None = None) -> torch.Tensor:
+    """Epsilon-greedy over the allowed actions: ``costs (N, A)`` -> ``(N,)``; cars where ``uniform (N,)`` is
+    True pick uniformly among their allowed actions (exploring starts)."""
     banned = stall_mask(speed)
     best = (costs.masked_fill(banned, float("inf")) - ACTION_PREFERENCE).argmin(1)
     noise = torch.rand(costs.shape, generator=generator).masked_fill(banned, -1.0)
     explore = torch.rand(costs.shape[0], generator=generator) < epsilon
+    if uniform is not None:
+        explore |= uniform
     return torch.where(explore, noise.argmax(1), best)
 
 
@@ -46,118 +66,86 @@ def schedule(domain, steps_per_tile: int) -> torch.Tensor:
     return torch.cat([torch.zeros(1, dtype=torch.long), lengths.cumsum(0)])
 
 
-def _restart(domain, n: int, step: int, bounds: torch.Tensor, window: int, refresh: float, start_share: float,
-             gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fresh start states for ``n`` cars at batched step ``step`` (see ``q_learning``)."""
-    k = domain.n_tiles
-    phase = int(torch.searchsorted(bounds, torch.tensor(step), right=True)) - 1
-    if phase < k:  # curriculum: frontier tile f, starts in [f, f + window), some refreshes in [f, K)
-        f = k - 1 - phase
-        span = torch.full((n,), min(window, k - f), dtype=torch.float64)
-        span[torch.rand(n, generator=gen) < refresh] = k - f
-        tile = f + (torch.rand(n, generator=gen, dtype=torch.float64) * span).long().clamp(max=k - 1 - f)
-        return domain.sample(n, gen, tile)
-    state, tile = domain.sample(n, gen)
-    if start_share > 0 and hasattr(domain, "start"):
-        at_start = torch.rand(n, generator=gen) < start_share
-        s0, t0 = domain.start(int(at_start.sum()))
-        state[at_start], tile[at_start] = s0, t0
-    return state, tile
+class _Starts:
+    """Where restarting cars go (see ``q_learning``): a frontier tile and the tiles after it, then anywhere."""
+
+    def __init__(self, domain, bounds: torch.Tensor, window: int, refresh: float, start_share: float, starts: str,
+                 sweep: float):
+        self.domain, self.bounds, self.window, self.refresh = domain, bounds, window, refresh
+        self.start_share, self.starts, self.sweep = start_share, starts, sweep
+        if starts == "nodes":
+            blocks = sorted(domain.blocks(), key=lambda b: int(b.tile[0]))  # tile order; nodes exit first
+            self.node_state = torch.cat([b.state for b in blocks])
+            self.node_tile = torch.cat([b.tile for b in blocks])
+            sizes = torch.tensor([len(b.nodes) for b in blocks])
+            self.first = torch.cat([torch.zeros(1, dtype=torch.long), sizes.cumsum(0)[:-1]])
+            self.count = sizes
+
+    def __call__(self, n: int, step: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        k = self.domain.n_tiles
+        phase = int(torch.searchsorted(self.bounds, torch.tensor(step), right=True)) - 1
+        tile = lo = None
+        if phase < k:  # curriculum: frontier tile f, starts in [f, f + window), some refreshes in [f, K)
+            f = k - 1 - phase
+            span = torch.full((n,), min(self.window, k - f), dtype=torch.float64)
+            span[torch.rand(n, generator=gen) < self.refresh] = k - f
+            tile = f + (torch.rand(n, generator=gen, dtype=torch.float64) * span).long().clamp(max=k - 1 - f)
+            if self.starts == "nodes" and self.sweep > 0:
+                # within the frontier tile, the nodes from its exit back to where its steps have reached
+                done = (step - int(self.bounds[phase])) / max(int(self.bounds[phase + 1] - self.bounds[phase]), 1)
+                reach = min(max(done, self.sweep), 1.0)
+                lo = torch.where(tile == f, reach - self.sweep, 0.0)
+                hi = torch.where(tile == f, reach, 1.0)
+        if self.starts == "jitter":
+            state, tile = self.domain.sample(n, gen, tile)
+        else:
+            if tile is None:
+                tile = torch.randint(0, k, (n,), generator=gen)
+            u = torch.rand(n, generator=gen, dtype=torch.float64)
+            if lo is not None:
+                u = lo + (hi - lo) * u
+            pick = self.first[tile] + (u * self.count[tile]).long().minimum(self.count[tile] - 1)
+            state, tile = self.node_state[pick].clone(), self.node_tile[pick].clone()
+        if phase >= k and self.start_share > 0 and hasattr(self.domain, "start"):
+            at_start = torch.rand(n, generator=gen) < self.start_share
+            s0, t0 = self.domain.start(int(at_start.sum()))
+            state[at_start], tile[at_start] = s0, t0
+        return state, tile
 
 
-def q_learning(
-    domain,
-    n_cars: int = 4096,
-    n_steps: int = 300,
-    alpha: float = 0.3,
-    epsilon_start: float = 0.5,
-    epsilon_end: float = 0.05,
-    rollout_len: int = 15,
-    steps_per_tile: int = 150,
-    window: int = 2,
-    refresh: float = 0.1,
-    start_share: float = 0.0,
-    true_values: bool = False,
-    seed: int = 0,
-    cap: float = DEFAULT_CAP,
-    log: Logger = no_log,
-    log_every: int = 100,
-    checkpoint: Checkpoint | None = None,
-) -> LowLevelResult:
-    """Learn a domain's Q-grids by batched Q-learning.
+class _ActionTables:
+    """Action values bootstrapped from the landing's least interpolated action cost (``bootstrap="actions"``):
+    ``y = 1 + min_a sum_c w_c Q(c, a)`` over the corners whose ``(node, a)`` entry is known. Tables are goal-major,
+    ``q (G, M, A)``, with ``cap`` at unknown entries; ``seen (M * A,)`` marks the known ones."""
 
-    Where cars start (a backward curriculum, then the whole domain): the frontier tile ``f`` moves from the
-    last tile to tile 0, ``steps_per_tile`` batched steps per tile (scaled by tile size); a car that restarts
-    starts uniformly in tiles ``[f, f + window)``, or with probability ``refresh`` in ``[f, K)`` (the tiles
-    already learned). Then ``n_steps`` batched steps start cars uniformly over the whole domain, or with
-    probability ``start_share`` at the start state. An option domain has one tile: its curriculum is
-    ``steps_per_tile`` steps of uniform starts.
+    def __init__(self, domain, true_values: bool, cap: float):
+        g, m = domain.n_goals, domain.n_nodes
+        self.q = torch.full((g, m, N_ACTIONS), cap, dtype=torch.float32)
+        self.q_true = torch.full_like(self.q, cap) if true_values else None
+        self.seen = torch.zeros(m * N_ACTIONS, dtype=torch.bool)  # (node, action) entries that have had an update
+        self.terminal_cost = domain.terminal_cost.t().contiguous()  # (G, T)
 
-    The update (a stable reduction of simultaneous TD errors): car ``i`` with target ``y_i`` (1 plus the
-    least known cost of its landing, or its terminal cost) and TD error ``delta_i = y_i - Q(s_i, a_i)`` reaches
-    each corner of its state with the corner's weight ``w_i``. At every (goal, node, action) entry, the
-    increments of all cars of one batched step are reduced to ``alpha * sum_i w_i delta_i / max(1, sum_i w_i)``:
-    the plain update where the entry gets less than one unit of weight, the weight-normalised mean TD error
-    where many cars crowd it (a sum, ``index_add_``, would overshoot by the number of cars and diverge). An
-    unknown entry's first update is ``sum_i w_i y_i / sum_i w_i``. A car whose landing has no known action
-    yet teaches nothing (weight 0). Targets are clamped to ``[1, cap]``, values to ``[0, cap]``: no
-    update can leave that range, so no value can become infinite or NaN.
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {"q": self.q, "seen": self.seen, **({"q_true": self.q_true} if self.q_true is not None else {})}
 
-    Args:
-        domain: an ``OptionDomain`` or ``TrackDomain``.
-        n_cars: cars simulated at once.
-        n_steps: batched steps of the final phase (each updates ``n_cars`` transitions for every goal).
-        alpha: step size.
-        epsilon_start, epsilon_end: exploration, decayed linearly over the whole run.
-        rollout_len: steps before a car restarts at a new start state.
-        steps_per_tile: batched steps of the curriculum per tile (0: no curriculum).
-        window: tiles at and after the frontier where curriculum cars start.
-        refresh: share of curriculum starts anywhere at or after the frontier.
-        start_share: share of final-phase starts at the start state (track domains).
-        true_values: also learn the true cost of each goal's greedy policy.
-        seed: seed of this learner's own ``torch.Generator``.
-        checkpoint: where to save the whole learning state periodically and resume from it; a resumed run
-            ends with the same result as an uninterrupted one.
-    """
-    checkpoint = checkpoint or Checkpoint(None)
-    gen = torch.Generator().manual_seed(seed)
-    g, m = domain.n_goals, domain.n_nodes
-    bounds = schedule(domain, steps_per_tile)
-    total = int(bounds[-1]) + n_steps
-    q = torch.full((g, m, N_ACTIONS), cap, dtype=torch.float32)
-    q_true = torch.full_like(q, cap) if true_values else None
-    seen = torch.zeros(m * N_ACTIONS, dtype=torch.bool)  # (node, action) entries that have had an update
-    terminal_cost = domain.terminal_cost.t().contiguous()  # (G, T)
+    def load(self, t: dict[str, torch.Tensor]) -> None:
+        self.q, self.seen, self.q_true = t["q"], t["seen"], t.get("q_true")
 
-    def restart(n: int, step: int):
-        return _restart(domain, n, step, bounds, window, refresh, start_share, gen)
-
-    state, tile = restart(n_cars, 0)
-    goal = torch.randint(0, g, (n_cars,), generator=gen)
-    age = torch.zeros(n_cars, dtype=torch.long)
-    cars = torch.arange(n_cars)
-    t0, td_sum, first = time.perf_counter(), 0.0, 0
-    saved = checkpoint.load()
-    if saved is not None:
-        tensors, counters = saved
-        q, seen, state, tile, goal, age = (tensors[k] for k in ("q", "seen", "state", "tile", "goal", "age"))
-        q_true = tensors.get("q_true")
-        gen.set_state(tensors["generator"])
-        first, td_sum = counters["step"], counters["td_sum"]
-    flat_q = q.view(g, -1)
-    flat_true = q_true.view(g, -1) if q_true is not None else None
-    for step in range(first, total):
-        epsilon = epsilon_start + (epsilon_end - epsilon_start) * step / max(total - 1, 1)
+    def step(self, domain, state, tile, goal, fresh, epsilon, gen, alpha, cap) -> tuple[object, float]:
+        """One batched step of every car: act, simulate, update; returns the transition and the mean |TD error|."""
+        q, q_true, seen = self.q, self.q_true, self.seen
+        g, m, _ = q.shape
+        cars = torch.arange(state.shape[0])
         corners = domain.locate(state, tile)
         costs = _read(q, seen, corners, cap)  # (G, N, A)
-        action = _explore(costs[goal, cars], state[:, 3], epsilon, gen)
+        action = _explore(costs[goal, cars], state[:, 3], epsilon, gen, fresh)
         tr = domain.step(state, tile, action)
         done = tr.terminal >= 0
         safe = Corners(tr.corners.index.clamp(max=m - 1), tr.corners.weight)
         next_costs = _read(q, seen, safe, cap)  # (G, N, A)
         banned = stall_mask(tr.state[:, 3])[None]
         next_best = next_costs.masked_fill(banned, float("inf")).amin(-1)  # (G, N)
-        end_cost = terminal_cost[:, tr.terminal.clamp(min=0)]  # (G, N)
+        end_cost = self.terminal_cost[:, tr.terminal.clamp(min=0)]  # (G, N)
         informed = done | (next_best < cap).any(0)  # a landing with no updated action yet teaches nothing
         target = 1.0 + torch.where(done[None], end_cost, next_best).clamp(0.0, cap - 1.0)
         now = costs[:, cars, action]
@@ -172,46 +160,19 @@ def q_learning(
         entry, total_w, sums = entry_sums((corners.index * N_ACTIONS + action[:, None]).reshape(-1),
                                           (corners.weight * informed[:, None]).reshape(-1).float(), values)
         old = seen[entry]
-        for table, (td, tgt) in zip([t for t in (flat_q, flat_true) if t is not None], sums.split(2)):
-            # the reduction of the docstring, per (goal, node, action) entry
+        for table, (td, tgt) in zip([t.view(g, -1) for t in (q, q_true) if t is not None], sums.split(2)):
+            # the reduction of ``q_learning``'s docstring, per (goal, node, action) entry
             value = torch.where(old, table[:, entry] + alpha * td / total_w.clamp(min=1.0), tgt / total_w)
             table[:, entry] = value.clamp(0.0, cap)
         seen[entry] = True
         delta = (target - now)[:, informed]
-        td_sum += float(delta.abs().mean()) if delta.numel() else 0.0
-        age += 1
-        restart_now = done | (age >= rollout_len)
-        state, tile = tr.state, tr.tile
-        n_new = int(restart_now.sum())
-        if n_new:
-            fresh_state, fresh_tile = restart(n_new, step + 1)
-            state = state.clone()
-            state[restart_now], tile = fresh_state, tile.clone()
-            tile[restart_now] = fresh_tile
-            goal[restart_now] = torch.randint(0, g, (n_new,), generator=gen)
-            age[restart_now] = 0
-        if (step + 1) % log_every == 0:
-            elapsed = time.perf_counter() - t0
-            log("qlearning/td_error", td_sum / log_every, step + 1)
-            log("qlearning/epsilon", epsilon, step + 1)
-            log("perf/updates_per_s", (step + 1 - first) * n_cars / elapsed, step + 1)
-            td_sum = 0.0
-        if checkpoint.due():
-            tensors = {"q": q, "seen": seen, "state": state, "tile": tile, "goal": goal, "age": age,
-                       "generator": gen.get_state()}
-            if q_true is not None:
-                tensors["q_true"] = q_true
-            checkpoint.save(tensors, {"step": step + 1, "td_sum": td_sum})
-    v_true = None
-    if q_true is not None:
-        best = (q.masked_fill(node_stall_mask(domain), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
-        v_true = q_true.gather(-1, best).squeeze(-1)
-    checkpoint.clear()
-    return LowLevelResult(q, v_true, {"updates": total * n_cars, "resumed_at": first,
-                                      "wall_s": time.perf_counter() - t0})
+        return tr, float(delta.abs().mean()) if delta.numel() else 0.0
 
-
-KNOWN_WEIGHT = 1e-6  # a point is known when its known corners carry more than this share of its weight
+    def result(self, domain, cap: float) -> tuple[torch.Tensor, torch.Tensor | None]:
+        if self.q_true is None:
+            return self.q, None
+        best = (self.q.masked_fill(node_stall_mask(domain), float("inf")) - ACTION_PREFERENCE).argmin(-1, keepdim=True)
+        return self.q, self.q_true.gather(-1, best).squeeze(-1)
 
 
 def _read(table: torch.Tensor, seen: torch.Tensor, corners: Corners, cap: float) -> torch.Tensor:
@@ -228,3 +189,379 @@ def _read(table: torch.Tensor, seen: torch.Tensor, corners: Corners, cap: float)
     known_point = total > KNOWN_WEIGHT
     out = (values * w[None]).sum(2) / torch.where(known_point, total, 1.0)[None]
     return torch.where(known_point[None], out, torch.full_like(out, cap))
+
+
+class _Points(NamedTuple):
+    """N query points as flat lists of their corners that carry weight (more than ``KNOWN_WEIGHT``), so that a
+    point on a node reads one row, not four; ``F.embedding_bag`` reduces each point's corners.
+
+    Attributes:
+        node: ``(K,)`` long corner nodes, point by point.
+        weight: ``(K,)`` float32 their weights.
+        point: ``(K,)`` long the point of each corner.
+        offsets: ``(N,)`` long where each point's corners begin (a point without any has none).
+    """
+
+    node: torch.Tensor
+    weight: torch.Tensor
+    point: torch.Tensor
+    offsets: torch.Tensor
+
+    @classmethod
+    def of(cls, corners: Corners, use: torch.Tensor | None = None) -> _Points:
+        """The weighty corners of ``corners (N, C)``, of the points where ``use (N,)`` is True (default: all)."""
+        n, c = corners.index.shape
+        keep = corners.weight > KNOWN_WEIGHT
+        if use is not None:
+            keep &= use[:, None]
+        k = keep.view(-1).nonzero().squeeze(1)
+        offsets = torch.zeros(n, dtype=torch.long)
+        offsets[1:] = keep.sum(1).cumsum(0)[:-1]
+        return cls(corners.index.view(-1).index_select(0, k), corners.weight.view(-1).index_select(0, k).float(),
+                   torch.div(k, c, rounding_mode="floor"), offsets)
+
+    def total(self, known: torch.Tensor, n: int) -> torch.Tensor:
+        """``(N, 1)`` each point's weight on corners where ``known (K,)`` is True."""
+        return torch.zeros(n).index_add_(0, self.point, self.weight * known)[:, None]
+
+    def sum(self, table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``(N, D)`` each point's weighted sum of the rows ``rows (K,)`` of ``table (R, D)`` (0 without corners)."""
+        return F.embedding_bag(rows, table, self.offsets, per_sample_weights=self.weight, mode="sum")
+
+
+UNKNOWN_ACTION = 255  # ``best`` at a node with no known allowed action
+
+
+@dataclass
+class _NodeTables:
+    """The learner's node-major tables. Unknown entries hold 0 here (the cap is applied where they are read).
+
+    Attributes:
+        q, q_true: ``(M, A, G)`` float32 action costs and true costs (``q_true`` None without true values).
+        seen: ``(M, A)`` bool, the entries that have had an update.
+        best: ``(M, G)`` uint8, the greedy action ``a*`` of each node and goal over the node's known allowed actions
+            (ties broken by ``ACTION_PREFERENCE``, then toward the first action), ``UNKNOWN_ACTION`` where it has none.
+        v, v_true: ``(M, G)`` float32 node values ``Q(n, a*)`` and ``Q_true(n, a*)``; 0 at unknown nodes.
+        shifted: ``(M, G)`` float32 ``Q(n, a*) - ACTION_PREFERENCE[a*]``, the key ``a*`` minimises; inf where unknown.
+        second: ``(M, G)`` float32, a lower bound of the least key of the node's other known allowed actions (inf:
+            none), so that an update that makes ``a*`` dearer rarely needs the node's other actions.
+        known: ``(M,)`` bool, nodes with a known allowed action.
+        banned: ``(M, A)`` bool, the actions ``stall_mask`` excludes at each node (by its speed).
+    """
+
+    q: torch.Tensor
+    q_true: torch.Tensor | None
+    seen: torch.Tensor
+    best: torch.Tensor
+    v: torch.Tensor
+    v_true: torch.Tensor | None
+    shifted: torch.Tensor
+    second: torch.Tensor
+    known: torch.Tensor
+    banned: torch.Tensor
+
+    @classmethod
+    def empty(cls, domain, true_values: bool) -> _NodeTables:
+        g, m, a = domain.n_goals, domain.n_nodes, N_ACTIONS
+        # nodes are in C order with velocity last and every grid has the same velocity nodes: speed = index mod n_v
+        dv = domain.spacing.dv
+        speed = (torch.arange(m) % (round(MAX_SPEED / dv) + 1)).double() * dv
+        return cls(torch.zeros(m, a, g), torch.zeros(m, a, g) if true_values else None,
+                   torch.zeros(m, a, dtype=torch.bool), torch.full((m, g), UNKNOWN_ACTION, dtype=torch.uint8),
+                   torch.zeros(m, g), torch.zeros(m, g) if true_values else None, torch.full((m, g), float("inf")),
+                   torch.full((m, g), float("inf")), torch.zeros(m, dtype=torch.bool), stall_mask(speed))
+
+    NAMES = ("q", "q_true", "seen", "best", "v", "v_true", "shifted", "second", "known")
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {k: getattr(self, k) for k in self.NAMES if getattr(self, k) is not None}
+
+    def load(self, t: dict[str, torch.Tensor]) -> None:
+        for k in self.NAMES:
+            setattr(self, k, t.get(k))
+
+    def step(self, domain, state, tile, goal, fresh, epsilon, gen, alpha, cap) -> tuple[object, float]:
+        """One batched step of every car: act, simulate, update; returns the transition and the mean |TD error|."""
+        n = state.shape[0]
+        corners = domain.locate(state, tile)
+        costs = torch.zeros(n, N_ACTIONS)
+        if fresh is None or not bool(fresh.all()):  # exploring starts pick uniformly: no costs to read
+            costs = self.own_costs(_Points.of(corners, None if fresh is None else ~fresh), goal, n, cap)  # (N, A)
+        action = _explore(costs, state[:, 3], epsilon, gen, fresh)
+        tr = domain.step(state, tile, action)
+        done = tr.terminal >= 0
+        next_v, next_true, landed_known = self.values(_Points.of(tr.corners, ~done), n, cap)
+        end_cost = domain.terminal_cost.float().index_select(0, tr.terminal.clamp(min=0))  # (N, G)
+        informed = done | landed_known  # a landing with no known node yet teaches nothing
+        target = 1.0 + torch.where(done[:, None], end_cost, next_v).clamp(0.0, cap - 1.0)
+        points = _Points.of(corners, informed)
+        now = self.taken(points, action, n, cap)
+        td, targets = [target - now[0]], [target]  # TD errors and targets, (N, G) each
+        if self.q_true is not None:
+            target_true = 1.0 + torch.where(done[:, None], 0.0, next_true).clamp(0.0, cap - 1.0)
+            td.append(target_true - now[1])
+            targets.append(target_true)
+        if len(points.node):
+            entry = points.node * N_ACTIONS + action.index_select(0, points.point)
+            self.update(entry, points.weight, points.point, td, targets, alpha, cap)
+        delta = td[0][informed]
+        return tr, float(delta.abs().mean()) if delta.numel() else 0.0
+
+    def own_costs(self, points: _Points, goal: torch.Tensor, n: int, cap: float) -> torch.Tensor:
+        """``(N, A)`` interpolated action costs of each point's goal ``goal (N,)`` over known corners."""
+        _, a, g = self.q.shape
+        entry = points.node[:, None] * a + torch.arange(a)  # (K, A)
+        values = self.q.view(-1).index_select(0, (entry * g + goal[points.point, None]).view(-1)).view(-1, a)
+        kw = points.weight[:, None] * self.seen.view(-1).index_select(0, entry.view(-1)).view(-1, a)
+        sums = torch.zeros(n, a).index_add_(0, points.point, values * points.weight[:, None])
+        return _normalised(sums, torch.zeros(n, a).index_add_(0, points.point, kw), cap)
+
+    def taken(self, points: _Points, action: torch.Tensor, n: int, cap: float) -> list[torch.Tensor]:
+        """``(N, G)`` interpolated ``q`` (and ``q_true``) at the points for their actions ``action (N,)``, over
+        known corners."""
+        m, a, g = self.q.shape
+        entry = points.node * a + action.index_select(0, points.point)
+        total = points.total(self.seen.view(-1).index_select(0, entry), n)
+        return [_normalised(points.sum(t.view(m * a, g), entry), total, cap) for t in (self.q, self.q_true)
+                if t is not None]
+
+    def values(self, points: _Points, n: int, cap: float) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Node values interpolated at the points over known corners: ``(N, G)`` of ``v`` and of ``v_true`` (or
+        None), and ``(N,)`` whether the point is known at all."""
+        total = points.total(self.known.index_select(0, points.node), n)
+        v = _normalised(points.sum(self.v, points.node), total, cap)
+        v_true = None if self.v_true is None else _normalised(points.sum(self.v_true, points.node), total, cap)
+        return v, v_true, total[:, 0] > KNOWN_WEIGHT
+
+    def update(self, entry: torch.Tensor, weight: torch.Tensor, car: torch.Tensor, td: list[torch.Tensor],
+               target: list[torch.Tensor], alpha: float, cap: float) -> None:
+        """The reduced update of ``q_learning``'s docstring: contributions ``entry (K,)`` (flat ``node * A +
+        action``), weights ``weight (K,)`` and cars ``car (K,)``; ``td`` and ``target`` hold the cars' ``(N, G)``
+        TD errors and targets for ``q`` (and ``q_true``)."""
+        m, a, g = self.q.shape
+        unique, inverse = torch.unique(entry, return_inverse=True)
+        total = torch.zeros(len(unique)).index_add_(0, inverse, weight)
+        sums = _weighted_sums(torch.cat(td, 1), car, weight, inverse, len(unique))  # (U, G or 2G)
+        old = self.seen.view(-1).index_select(0, unique)
+        first = (~old).nonzero().squeeze(1)  # unknown entries: the weighted mean of their targets
+        if len(first):
+            position = torch.full((len(unique),), -1, dtype=torch.long)
+            position[first] = torch.arange(len(first))
+            k = (~self.seen.view(-1).index_select(0, entry)).nonzero().squeeze(1)
+            means = _weighted_sums(torch.cat(target, 1), car[k], weight[k], position[inverse[k]], len(first))
+            means /= total[first, None]
+        step = (alpha / total.clamp(min=1.0))[:, None]
+        written = []
+        for j, table in enumerate(t for t in (self.q, self.q_true) if t is not None):
+            flat = table.view(m * a, g)
+            value = flat.index_select(0, unique).addcmul_(step, sums[:, j * g:(j + 1) * g])
+            if len(first):
+                value[first] = means[:, j * g:(j + 1) * g]
+            value.clamp_(0.0, cap)
+            flat.index_copy_(0, unique, value)
+            written.append(value)
+        self.seen.view(-1)[unique] = True
+        self.absorb(unique, written[0], written[1] if len(written) > 1 else None)
+
+    def absorb(self, entry: torch.Tensor, new: torch.Tensor, new_true: torch.Tensor | None) -> None:
+        """Bring the node values (``best``, ``v``, ``v_true``, ``shifted``, ``second``, ``known``) up to date after
+        entries ``entry (U,)`` (distinct, sorted) took the values ``new (U, G)`` (and ``new_true``). Exact, and
+        without reading whole nodes: an entry whose key beats the node's least (ties: the first action) takes
+        over as ``a*``; ``a*`` that got cheaper, or dearer but still below ``second``, stays; only where ``a*`` got
+        dearer than that bound are the node's actions compared again (``recompute``). A node with several
+        updated entries takes them one at a time (rounds)."""
+        _, a, g = self.q.shape
+        node, action = torch.div(entry, a, rounding_mode="floor"), entry % a
+        # round r holds each node's r-th updated entry, so that no node is written twice in one round
+        starts = torch.ones_like(node, dtype=torch.bool)
+        starts[1:] = node[1:] != node[:-1]
+        position = torch.arange(len(node))
+        occurrence = position - torch.where(starts, position, 0).cummax(0).values
+        redo = []
+        for r in range(int(occurrence.max()) + 1 if len(node) else 0):  # rounds: at most the 9 actions
+            sel = (occurrence == r).nonzero().squeeze(1) if r or not bool(starts.all()) else None
+            n_r = node if sel is None else node.index_select(0, sel)
+            a_r = action if sel is None else action.index_select(0, sel)
+            value = new if sel is None else new.index_select(0, sel)
+            cand = value - ACTION_PREFERENCE.index_select(0, a_r)[:, None]  # (no car takes a banned action)
+            cur, best = self.shifted.index_select(0, n_r), self.best.index_select(0, n_r)
+            second = self.second.index_select(0, n_r)
+            a8 = a_r.to(torch.uint8)[:, None]
+            is_best = best == a8
+            stays = (cand <= cur) | (cand < second)  # a* updated: still least, unless dearer than the bound
+            takes = (cand < cur) | ((cand == cur) & (best > a8))  # another action: the key, then the first, wins
+            take = torch.where(is_best, stays, takes)
+            redo.append((n_r[:, None] * g + torch.arange(g)).masked_select(is_best & ~stays))
+            # the others' least key is at least min(bound, the old a*'s key) after a take-over, else min(bound, cand)
+            self.second.index_copy_(0, n_r, torch.where(is_best, second,
+                                                         torch.minimum(second, torch.where(take, cur, cand))))
+            self.shifted.index_copy_(0, n_r, torch.where(take, cand, cur))
+            self.best.index_copy_(0, n_r, torch.where(take, a8, best))
+            self.v.index_copy_(0, n_r, torch.where(take, value, self.v.index_select(0, n_r)))
+            if new_true is not None:
+                fresh = new_true if sel is None else new_true.index_select(0, sel)
+                self.v_true.index_copy_(0, n_r, torch.where(take, fresh, self.v_true.index_select(0, n_r)))
+            self.known[n_r] = True
+        pairs = torch.cat(redo) if redo else node
+        if len(pairs):
+            self.recompute(torch.unique(pairs))
+
+    def recompute(self, pairs: torch.Tensor) -> None:
+        """Compare all actions again at (node, goal) ``pairs (P,)`` (flat ``node * G + goal``)."""
+        _, a, g = self.q.shape
+        node, goal = torch.div(pairs, g, rounding_mode="floor"), pairs % g
+        flat = (node[:, None] * a + torch.arange(a)) * g + goal[:, None]  # (P, A)
+        excluded = self.banned.index_select(0, node) | ~self.seen.index_select(0, node)
+        rows = self.q.view(-1).index_select(0, flat.view(-1)).view(-1, a)
+        keys = (rows - ACTION_PREFERENCE).masked_fill_(excluded, float("inf"))
+        shifted, best = keys.min(1)
+        self.shifted.view(-1)[pairs] = shifted
+        self.second.view(-1)[pairs] = keys.scatter_(1, best[:, None], float("inf")).amin(1)
+        self.best.view(-1)[pairs] = best.to(torch.uint8)
+        self.v.view(-1)[pairs] = rows.gather(1, best[:, None]).squeeze(1)
+        if self.v_true is not None:
+            self.v_true.view(-1)[pairs] = self.q_true.view(-1).index_select(0, (node * a + best) * g + goal)
+
+    def result(self, domain, cap: float) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(G, M, A)`` action costs with ``cap`` at unknown entries, and ``(G, M)`` true costs of the greedy
+        action (``cap`` at unknown nodes) or None."""
+        m, a, g = self.q.shape
+        q = torch.empty(g, m, a)
+        for start in range(0, m, 256):  # blocks of nodes: a cache-friendly transpose, some 5x faster than one
+            q[:, start:start + 256] = self.q[start:start + 256].permute(2, 0, 1)
+        q.masked_fill_(~self.seen[None], cap)
+        v_true = None
+        if self.v_true is not None:
+            v_true = self.v_true.t().contiguous().masked_fill_(~self.known[None], cap)
+        return q, v_true
+
+
+def _weighted_sums(per_car: torch.Tensor, car: torch.Tensor, weight: torch.Tensor, slot: torch.Tensor,
+                   n_slots: int) -> torch.Tensor:
+    """``(n_slots, D)``: ``sum_k weight_k per_car[car_k]`` over the contributions ``k`` of each slot ``slot (K,)``."""
+    rows = per_car.index_select(0, car).mul_(weight[:, None])
+    return torch.zeros(n_slots, per_car.shape[1]).index_add_(0, slot, rows)
+
+
+def _normalised(sums: torch.Tensor, total: torch.Tensor, cap: float) -> torch.Tensor:
+    """Weighted sums over known corners divided by their weight; ``cap`` where they carry (almost) none.
+
+    Known corners that carry (almost) no weight do not make a point known: renormalising them would read the
+    value of a far corner (and a floor on the divisor would read a scaled-down one, near zero)."""
+    known = total > KNOWN_WEIGHT
+    return torch.where(known, sums / torch.where(known, total, 1.0), cap)
+
+
+def q_learning(
+    domain,
+    n_cars: int = 4096,
+    n_steps: int = 300,
+    alpha: float = 0.3,
+    epsilon_start: float = 0.5,
+    epsilon_end: float = 0.05,
+    rollout_len: int = 15,
+    steps_per_tile: int = 150,
+    window: int = 2,
+    refresh: float = 0.1,
+    start_share: float = 0.0,
+    starts: str = "jitter",
+    sweep: float = 0.0,
+    bootstrap: str = "actions",
+    true_values: bool = False,
+    seed: int = 0,
+    cap: float = DEFAULT_CAP,
+    log: Logger = no_log,
+    log_every: int = 100,
+    checkpoint: Checkpoint | None = None,
+) -> LowLevelResult:
+    """Learn a domain's Q-grids by batched Q-learning.
+
+    Where cars start (a backward curriculum, then the whole domain): the frontier tile ``f`` moves from the
+    last tile to tile 0, ``steps_per_tile`` batched steps per tile (scaled by tile size); a car that restarts
+    starts uniformly in tiles ``[f, f + window)``, or with probability ``refresh`` in ``[f, K)`` (the tiles
+    already learned). Then ``n_steps`` batched steps start cars uniformly over the whole domain, or with
+    probability ``start_share`` at the start state. An option domain has one tile: its curriculum is
+    ``steps_per_tile`` steps in that tile. ``starts="jitter"`` puts a car near a live node (position jittered
+    by up to half a cell, heading and speed uniform on their lattices); ``starts="nodes"`` puts it exactly at a
+    live node, and its first action is uniform over the allowed ones (exploring starts). With node starts and
+    ``sweep > 0``, starts in the frontier tile move through its nodes in value iteration's order, from the exit
+    back to the entry over the tile's steps: they lie among the last ``sweep`` share of its nodes reached.
+
+    The update (a stable reduction of simultaneous TD errors): car ``i`` with target ``y_i`` (1 plus the
+    interpolated node value of its landing, or its terminal cost) and TD error ``delta_i = y_i - Q(s_i, a_i)``
+    reaches each corner of its state with the corner's weight ``w_i``. At every (goal, node, action) entry, the
+    increments of all cars of one batched step are reduced to ``alpha * sum_i w_i delta_i / max(1, sum_i w_i)``:
+    the plain update where the entry gets less than one unit of weight, the weight-normalised mean TD error
+    where many cars crowd it (a sum, ``index_add_``, would overshoot by the number of cars and diverge). An
+    unknown entry's first update is ``sum_i w_i y_i / sum_i w_i``. A car whose landing has no known node yet
+    teaches nothing (weight 0), and neither does a corner with weight at most ``KNOWN_WEIGHT``. Targets are
+    clamped to ``[1, cap]``, values to ``[0, cap]``: no update can leave that range, so no value can become
+    infinite or NaN.
+
+    Args:
+        domain: an ``OptionDomain`` or ``TrackDomain``.
+        n_cars: cars simulated at once.
+        n_steps: batched steps of the final phase (each updates ``n_cars`` transitions for every goal).
+        alpha: step size.
+        epsilon_start, epsilon_end: exploration, decayed linearly over the whole run.
+        rollout_len: steps before a car restarts at a new start state.
+        steps_per_tile: batched steps of the curriculum per tile (0: no curriculum).
+        window: tiles at and after the frontier where curriculum cars start.
+        refresh: share of curriculum starts anywhere at or after the frontier.
+        start_share: share of final-phase starts at the start state (track domains).
+        starts: ``"jitter"`` or ``"nodes"`` (see above).
+        sweep: share of the frontier tile's nodes where node starts lie (0: anywhere in the tile).
+        true_values: also learn the true cost of each goal's greedy policy.
+        seed: seed of this learner's own ``torch.Generator``.
+        checkpoint: where to save the whole learning state periodically and resume from it; a resumed run
+            ends with the same result as an uninterrupted one.
+    """
+    checkpoint = checkpoint or Checkpoint(None)
+    gen = torch.Generator().manual_seed(seed)
+    g = domain.n_goals
+    bounds = schedule(domain, steps_per_tile)
+    total = int(bounds[-1]) + n_steps
+    tables = _NodeTables.empty(domain, true_values) if bootstrap == "nodes" else _ActionTables(domain, true_values, cap)
+    restart = _Starts(domain, bounds, window, refresh, start_share, starts, sweep)
+
+    state, tile = restart(n_cars, 0, gen)
+    goal = torch.randint(0, g, (n_cars,), generator=gen)
+    age = torch.zeros(n_cars, dtype=torch.long)
+    t0, td_sum, first = time.perf_counter(), 0.0, 0
+    saved = checkpoint.load()
+    if saved is not None:
+        saved_tensors, counters = saved
+        tables.load(saved_tensors)
+        state, tile, goal, age = (saved_tensors[k] for k in ("state", "tile", "goal", "age"))
+        gen.set_state(saved_tensors["generator"])
+        first, td_sum = counters["step"], counters["td_sum"]
+    for step in range(first, total):
+        epsilon = epsilon_start + (epsilon_end - epsilon_start) * step / max(total - 1, 1)
+        fresh = age == 0 if starts == "nodes" else None  # exploring starts: the first action is uniform
+        tr, td_abs = tables.step(domain, state, tile, goal, fresh, epsilon, gen, alpha, cap)
+        td_sum += td_abs
+        done = tr.terminal >= 0
+        age += 1
+        restart_now = done | (age >= rollout_len)
+        state, tile = tr.state, tr.tile
+        n_new = int(restart_now.sum())
+        if n_new:
+            fresh_state, fresh_tile = restart(n_new, step + 1, gen)
+            state = state.clone()
+            state[restart_now], tile = fresh_state, tile.clone()
+            tile[restart_now] = fresh_tile
+            goal[restart_now] = torch.randint(0, g, (n_new,), generator=gen)
+            age[restart_now] = 0
+        if (step + 1) % log_every == 0:
+            elapsed = time.perf_counter() - t0
+            log("qlearning/td_error", td_sum / log_every, step + 1)
+            log("qlearning/epsilon", epsilon, step + 1)
+            log("perf/updates_per_s", (step + 1 - first) * n_cars / elapsed, step + 1)
+            td_sum = 0.0
+        if checkpoint.due():
+            checkpoint.save({**tables.tensors(), "state": state, "tile": tile, "goal": goal, "age": age,
+                             "generator": gen.get_state()}, {"step": step + 1, "td_sum": td_sum})
+    q, v_true = tables.result(domain, cap)
+    checkpoint.clear()
+    return LowLevelResult(q, v_true, {"updates": total * n_cars, "resumed_at": first,
+                                      "wall_s": time.perf_counter() - t0})

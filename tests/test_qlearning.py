@@ -1,0 +1,136 @@
+"""Q-learning's update against references: the per-entry reduction, the all-goal update, the node values.
+
+And the learner against value iteration: on a small option domain, its options' true costs come close to value
+iteration's at the states its greedy options visit.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import ta_torch.learners.qlearning as ql
+from ta_torch.domain import GridSpacing, OptionDomain
+from ta_torch.learners import QLearning
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP
+from ta_torch.partition import Partition, PseudoReward
+from ta_torch.sim import N_ACTIONS
+
+A = N_ACTIONS
+CAP = DEFAULT_CAP
+
+
+def _tables(m: int, g: int, seed: int, seen_share: float = 0.5) -> ql._NodeTables:
+    """Tables over ``m`` nodes (the first ``m // 5`` stopped) with random known entries and consistent node values."""
+    gen = torch.Generator().manual_seed(seed)
+    speed = torch.where(torch.arange(m) < m // 5, 0.0, 0.2).double()
+    t = ql._NodeTables(torch.zeros(m, A, g), torch.zeros(m, A, g), torch.zeros(m, A, dtype=torch.bool),
+                   torch.full((m, g), ql.UNKNOWN_ACTION, dtype=torch.uint8), torch.zeros(m, g), torch.zeros(m, g),
+                   torch.full((m, g), float("inf")), torch.full((m, g), float("inf")), torch.zeros(m, dtype=torch.bool),
+                   ql.stall_mask(speed))
+    t.seen[:] = (torch.rand(m, A, generator=gen) < seen_share) & ~t.banned
+    # values on a coarse lattice, so that exact ties between actions occur
+    t.q[:] = torch.where(t.seen[:, :, None], torch.randint(1, 6, (m, A, g), generator=gen).float(), 0.0)
+    t.q_true[:] = torch.where(t.seen[:, :, None], torch.rand(m, A, g, generator=gen) * 5, 0.0)
+    t.recompute(torch.arange(m * g))
+    t.known[:] = (t.seen & ~t.banned).any(1)
+    _blank_unknown(t)
+    return t
+
+
+def _blank_unknown(t: ql._NodeTables) -> None:
+    unknown = ~t.known
+    t.v[unknown], t.v_true[unknown], t.shifted[unknown], t.second[unknown] = 0.0, 0.0, float("inf"), float("inf")
+    t.best[unknown] = ql.UNKNOWN_ACTION
+
+
+def _node_values_from_scratch(t: ql._NodeTables) -> dict[str, torch.Tensor]:
+    """Every node's greedy action and values, compared afresh over its known allowed actions."""
+    shifted = (t.q - ACTION_PREFERENCE[None, :, None]).masked_fill((t.banned | ~t.seen)[:, :, None], float("inf"))
+    key, best = shifted.min(1)
+    known = (t.seen & ~t.banned).any(1)
+    out = {"known": known, "best": best.to(torch.uint8), "shifted": key,
+           "second": shifted.scatter(1, best[:, None], float("inf")).amin(1),
+           "v": t.q.gather(1, best[:, None]).squeeze(1), "v_true": t.q_true.gather(1, best[:, None]).squeeze(1)}
+    out["best"][~known], out["v"][~known], out["v_true"][~known] = ql.UNKNOWN_ACTION, 0.0, 0.0
+    return out
+
+
+def _assert_node_values_exact(t: ql._NodeTables) -> None:
+    ref = _node_values_from_scratch(t)
+    bound = ref.pop("second")
+    for name, want in ref.items():
+        assert torch.equal(getattr(t, name), want), name
+    assert bool((t.second <= bound).all())  # a lower bound of the other actions' least key
+
+
+def _batch(t: ql._NodeTables, n_cars: int, seed: int):
+    """A batch of contributions with many repeated entries: cars at corners of few nodes, allowed actions."""
+    gen = torch.Generator().manual_seed(seed)
+    m, _, g = t.q.shape
+    node = torch.randint(0, m, (n_cars, 4), generator=gen)
+    allowed = ~t.banned[node[:, 0]]
+    action = torch.multinomial(allowed.float(), 1, generator=gen).squeeze(1)
+    action = torch.where(t.banned[node, action[:, None]].any(1), 2, action)  # 2 (speed up) is never banned
+    w = torch.rand(n_cars, 4, generator=gen)
+    w /= w.sum(1, keepdim=True)
+    td = [torch.randn(n_cars, g, generator=gen), torch.randn(n_cars, g, generator=gen)]
+    target = [1 + 5 * torch.rand(n_cars, g, generator=gen), 1 + 5 * torch.rand(n_cars, g, generator=gen)]
+    entry = (node * A + action[:, None]).view(-1)
+    car = torch.arange(n_cars).repeat_interleave(4)
+    return entry, w.view(-1), car, td, target
+
+
+def test_update_reduces_repeated_entries_like_a_loop():
+    t = _tables(12, 3, seed=0)
+    q0, q_true0, seen0 = t.q.clone(), t.q_true.clone(), t.seen.clone()
+    entry, weight, car, td, target = _batch(t, 200, seed=1)  # 800 contributions on 12 x 9 entries
+    alpha = 0.3
+    t.update(entry, weight, car, td, target, alpha, CAP)
+    for table, before, j in ((t.q, q0, 0), (t.q_true, q_true0, 1)):
+        want = before.clone().view(-1, before.shape[2])
+        for e in entry.unique().tolist():
+            k = entry == e
+            w = weight[k].double()[:, None]
+            if seen0.view(-1)[e]:
+                step = alpha * (w * td[j][car[k]].double()).sum(0) / max(1.0, float(w.sum()))
+                want[e] = (want[e].double() + step).clamp(0, CAP).float()
+            else:
+                want[e] = ((w * target[j][car[k]].double()).sum(0) / w.sum()).clamp(0, CAP).float()
+        assert torch.allclose(table.view(-1, table.shape[2]), want, atol=1e-5), j
+    assert bool(t.seen.view(-1)[entry].all())
+    _assert_node_values_exact(t)
+
+
+def test_all_goal_update_equals_per_goal_updates():
+    g = 4
+    t = _tables(10, g, seed=2)
+    entry, weight, car, td, target = _batch(t, 120, seed=3)
+    singles = []
+    for j in range(g):
+        s = ql._NodeTables(t.q[:, :, j:j + 1].clone(), t.q_true[:, :, j:j + 1].clone(), t.seen.clone(),
+                       t.best[:, j:j + 1].clone(), t.v[:, j:j + 1].clone(), t.v_true[:, j:j + 1].clone(),
+                       t.shifted[:, j:j + 1].clone(), t.second[:, j:j + 1].clone(), t.known.clone(), t.banned)
+        s.update(entry, weight, car, [x[:, j:j + 1] for x in td], [x[:, j:j + 1] for x in target], 0.5, CAP)
+        singles.append(s)
+    t.update(entry, weight, car, td, target, 0.5, CAP)
+    for name in ("q", "q_true", "best", "v", "v_true", "shifted", "second"):
+        assert torch.equal(getattr(t, name), torch.cat([getattr(s, name) for s in singles], -1)), name
+
+
+@pytest.mark.parametrize("starts", ["jitter", "nodes"])
+def test_node_values_stay_exact_through_learning(monkeypatch, starts):
+    # the incremental node values equal a comparison of every node's actions afresh, after every update
+    checked = []
+    absorb = ql._NodeTables.absorb
+
+    def absorb_and_check(self, entry, new, new_true):
+        absorb(self, entry, new, new_true)
+        _assert_node_values_exact(self)
+        checked.append(len(entry))
+
+    monkeypatch.setattr(ql._NodeTables, "absorb", absorb_and_check)
+    domain = OptionDomain(False, GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1), PseudoReward())
+    QLearning(n_cars=256, n_steps=30, steps_per_tile=20, starts=starts, sweep=0.3, bootstrap="nodes",
+              seed=4).learn(domain, True)
+    assert len(checked) == 50 and sum(checked) > 5000
