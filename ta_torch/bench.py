@@ -6,7 +6,9 @@ Measures, in one run and on one machine:
 2. the scalar pure-Python reference (``ta_torch.reference.step``) on the same kind of cars, and the ratio
    batched / scalar at N = 65,536;
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
-   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries.
+   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
+4. transitions per second of Q-learning's all-goal update on the straight option domain, for both TD targets
+   (``bench_qlearning``).
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints a Markdown table
 and writes JSON (``--out``, default ``bench.json``).
@@ -28,7 +30,7 @@ import torch.nn.functional as F
 
 from ta_torch import reference
 from ta_torch.grid import UniformGrid, interpolate
-from ta_torch.sim import HEADING_STEP, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
+from ta_torch.sim import HEADING_STEP, N_ACTIONS, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
 from ta_torch.track import STANDARD_TRACKS, Track, standard_track
 
 SIZES = (1, 1024, 65536, 262144)
@@ -149,6 +151,42 @@ def bench_interpolation(queries: int, gen: torch.Generator, target_s: float, rep
             "grid_sample_queries_per_s": theirs_qps, "ratio": ours_qps / theirs_qps, "max_abs_diff": max_abs_diff}
 
 
+def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
+    """Q-learning's all-goal update on the straight option domain (every transition updates all G goals),
+    transitions per second of the batched learning loop, for both TD targets: ``bootstrap="nodes"`` with the
+    option library's exploring starts (``conf/low_level/qlearning.yaml``, ``options``) and ``bootstrap="actions"``
+    with the flat baseline's jittered starts. The default is the 5x5x4 partition (100 goals) on the SPEC grid;
+    ``quick``: 2x2x1 on a 0.25 m grid."""
+    from ta_torch.domain import GridSpacing, OptionDomain
+    from ta_torch.learners import q_learning
+    from ta_torch.partition import Partition, PseudoReward
+
+    spacing, partition = (GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1)) if quick else (GridSpacing(),
+                                                                                          Partition(5, 5, 4))
+    domain = OptionDomain(False, spacing, partition, PseudoReward())
+    n_cars = 4096
+    settings = {
+        "nodes": {"starts": "nodes", "rollout_len": 1, "alpha": 1.0, "bootstrap": "nodes"},
+        "actions": {"starts": "jitter", "bootstrap": "actions"},
+    }
+    rows = []
+    for name, kw in settings.items():
+        rates = []
+
+        def log(tag, value, step, rates=rates):
+            if tag == "perf/updates_per_s":
+                rates.append(value)
+
+        if name == "nodes":  # about ``steps`` batched steps of starts
+            kw = {**kw, "sweeps": steps * n_cars / (domain.n_nodes * N_ACTIONS)}
+        else:
+            kw = {**kw, "steps_per_tile": 0, "n_steps": max(1, steps // 10)}  # some 30x slower: fewer steps
+        result = q_learning(domain, n_cars=n_cars, true_values=True, seed=seed, log=log, log_every=1, **kw)
+        rows.append({"bootstrap": name, "starts": kw["starts"], "goals": domain.n_goals, "n_cars": n_cars,
+                     "steps": result.stats["updates"] // n_cars, "transitions_per_s": rates[-1]})
+    return {"domain": f"straight option domain, {partition.name}, grid {spacing.dx} m", "results": rows}
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -181,6 +219,13 @@ def markdown(results: dict[str, Any]) -> str:
               f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
               f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
               f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]
+    ql = results.get("qlearning")
+    if ql is not None:
+        lines += ["", f"| Q-learning all-goal update, {ql['domain']}, 4,096 cars | goals | transitions/s |",
+                  "|---|---:|---:|"]
+        for row in ql["results"]:
+            lines.append(f"| bootstrap={row['bootstrap']}, starts={row['starts']} | {row['goals']} "
+                         f"| {_fmt(row['transitions_per_s'])} |")
     if sim["compile_s"] is not None:
         lines += ["", f"torch.compile time (all shapes, before timing): {sim['compile_s']:.1f} s"]
     return "\n".join(lines)
@@ -197,6 +242,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--scalar-steps", type=int, default=None, help="steps of the scalar loop (default 3000)")
     parser.add_argument("--queries", type=int, default=None, help="interpolation queries (default 65536)")
     parser.add_argument("--target-s", type=float, default=None, help="seconds per timing (default 0.2)")
+    parser.add_argument("--ql-steps", type=int, default=None,
+                        help="batched steps of the Q-learning rows (default 200; 0 leaves them out)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     return parser.parse_args(argv)
@@ -223,6 +270,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "ratio": ratios(sim, scalar),
         "interpolation": bench_interpolation(queries, gen, target_s, repeats),
     }
+    ql_steps = args.ql_steps if args.ql_steps is not None else (20 if args.quick else 200)
+    if ql_steps:
+        results["qlearning"] = bench_qlearning(ql_steps, args.quick, args.seed)
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

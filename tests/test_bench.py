@@ -17,7 +17,7 @@ def test_bench_quick_smoke(tmp_path, capsys):
             "--target-s", "0.001", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "qlearning"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -32,7 +32,12 @@ def test_bench_quick_smoke(tmp_path, capsys):
                 "ratio"):
         assert interp[key] > 0
     assert interp["max_abs_diff"] < 1e-4  # both read the same grid
+    ql = results["qlearning"]["results"]
+    assert [row["bootstrap"] for row in ql] == ["nodes", "actions"]
+    for row in ql:
+        assert row["goals"] == 4 and row["steps"] >= 1 and row["transitions_per_s"] > 0
     table = capsys.readouterr().out
+    assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
 
 

@@ -11,8 +11,10 @@ import torch
 
 import ta_torch.learners.qlearning as ql
 from ta_torch.domain import GridSpacing, OptionDomain
-from ta_torch.learners import QLearning
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP
+from ta_torch.grid import interpolate
+from ta_torch.learners import QLearning, ValueIteration
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, greedy
+from ta_torch.option_model import entry_band
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS
 
@@ -131,6 +133,52 @@ def test_node_values_stay_exact_through_learning(monkeypatch, starts):
 
     monkeypatch.setattr(ql._NodeTables, "absorb", absorb_and_check)
     domain = OptionDomain(False, GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1), PseudoReward())
-    QLearning(n_cars=256, n_steps=30, steps_per_tile=20, starts=starts, sweep=0.3, bootstrap="nodes",
+    QLearning(n_cars=256, n_steps=30, steps_per_tile=20, starts=starts, sweeps=2, rollout_len=2, bootstrap="nodes",
               seed=4).learn(domain, True)
-    assert len(checked) == 50 and sum(checked) > 5000
+    assert len(checked) >= 50 and sum(checked) > 5000
+
+
+def _greedy_runs(domain, q, local, goal, limit=60):
+    """Run options ``goal (N,)`` greedily on ``q`` from option-frame states ``local (N, 4)`` in the option domain:
+    every state visited ``(K, 4)`` with its run ``(K,)``, and each run's steps ``(N,)`` (``limit``: cut off)."""
+    state, steps = local.clone(), torch.full((len(goal),), limit)
+    idx = torch.arange(len(goal))
+    visited, runs = [], []
+    for t in range(limit):
+        if len(idx) == 0:
+            break
+        s = state[idx]
+        visited.append(s)
+        runs.append(idx)
+        action = greedy(interpolate(q, domain.grid.locate(s), goal[idx]), s[:, 3])
+        tr = domain.step(s, torch.zeros(len(idx), dtype=torch.long), action)
+        state[idx] = tr.state
+        done = tr.terminal >= 0
+        steps[idx[done]] = t + 1
+        idx = idx[~done]
+    return torch.cat(visited), torch.cat(runs), steps
+
+
+def _true_cost(domain, v_true, states, goal):
+    return interpolate(v_true[:, :, None], domain.grid.locate(states), goal)[:, 0]
+
+
+def test_exploring_start_sweeps_reach_value_iterations_true_costs_where_the_options_drive():
+    # the option library's learner (node starts in sweeps, node values) on a small straight domain: after 12 sweeps
+    # its options drive from every entry state as value iteration's do, and its true costs at every state they
+    # visit are value iteration's (nodes far from their paths may still differ)
+    domain = OptionDomain(False, GridSpacing(dx=0.125, dy=0.125), Partition(3, 1, 1), PseudoReward())
+    settings = {"starts": "nodes", "sweeps": 12, "rollout_len": 1, "alpha": 1.0, "bootstrap": "nodes"}
+    learned = QLearning(n_cars=2048, seed=0, options=settings).learn(domain, true_values=True)
+    exact = ValueIteration(tol=1e-5).learn(domain, true_values=True)
+    local, _ = entry_band(domain.grid)
+    g = domain.n_goals
+    start, goal = local.repeat_interleave(g, 0), torch.arange(g).repeat(len(local))
+    states, run, steps = _greedy_runs(domain, learned.q, start, goal)
+    _, _, vi_steps = _greedy_runs(domain, exact.q, start, goal)
+    assert bool((vi_steps < 60).all()) and torch.equal(steps, vi_steps)
+    gap = (_true_cost(domain, learned.v_true, states, goal[run]) - _true_cost(domain, exact.v_true, states, goal[run]))
+    assert float(gap.abs().max()) < 0.01  # steps
+    # and the true cost promises what the option then takes
+    promised = _true_cost(domain, learned.v_true, start, goal)
+    assert float((promised - steps).abs().mean()) < 0.5

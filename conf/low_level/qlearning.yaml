@@ -1,4 +1,5 @@
 _target_: ta_torch.learners.QLearning
+# the flat baseline
 n_cars: 4096         # cars simulated at once
 steps_per_tile: 150  # curriculum: batched steps per tile (a turn gets ~2.5x), the frontier moving from the last tile to tile 0
 window: 2            # curriculum: cars start uniformly in the frontier tile and the next window - 1 tiles
@@ -9,4 +10,14 @@ alpha: 0.3
 epsilon_start: 0.5
 epsilon_end: 0.05
 rollout_len: 15      # steps before a car restarts at a new start state
+starts: jitter       # jitter: near live nodes, curriculum as above | nodes: exploring starts in sweeps
+sweeps: 6            # node starts: sweeps over every (node, action) pair
+shuffle: 0.1         # node starts: a pair moves at most this share of a sweep from value iteration's order
+bootstrap: actions   # TD targets from the landing's least interpolated action cost | nodes: interpolated node values
 seed: ${seed}
+options:             # the option library (both option sets): these replace the settings above
+  starts: nodes      # exploring starts: each sweep starts a car at every (node, action) pair, exit first
+  sweeps: 6
+  rollout_len: 1     # one step per start: only transitions from nodes, the points value iteration backs up
+  alpha: 1.0         # deterministic dynamics: a target is exact for its entry
+  bootstrap: nodes   # value iteration's operator, so both learners share a fixed point

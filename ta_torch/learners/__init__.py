@@ -63,7 +63,8 @@ class QLearning:
     refresh: float = 0.1
     start_share: float = 0.0
     starts: str = "jitter"
-    sweep: float = 0.0
+    sweeps: float = 6.0
+    shuffle: float = 0.1
     bootstrap: str = "actions"
     seed: int = 0
     options: dict = field(default_factory=dict)
@@ -99,12 +100,14 @@ def _check_qlearning(group: str, s: dict) -> None:
     steps = s["steps_per_tile"]
     if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
         raise LearnerError(f"{group}.steps_per_tile must be an integer >= 0; got {steps!r}")
-    for key in ("refresh", "start_share", "sweep"):
+    for key in ("refresh", "start_share", "shuffle"):
         if not 0 <= s[key] <= 1:
             raise LearnerError(f"{group}.{key} must be in [0, 1]; got {s[key]}")
     for key, accepted in (("starts", STARTS), ("bootstrap", BOOTSTRAPS)):
         if s[key] not in accepted:
             raise LearnerError(f"{group}.{key} must be one of {', '.join(accepted)}; got {s[key]!r}")
+    if not s["sweeps"] > 0:
+        raise LearnerError(f"{group}.sweeps must be > 0; got {s['sweeps']}")
     check_rates(group, SimpleNamespace(**s), LearnerError)
 
 

@@ -26,6 +26,7 @@ node-major, ``(M, A, G)``, so that one corner's values for all goals (and action
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -45,16 +46,15 @@ BOOTSTRAPS = ("actions", "nodes")
 
 
 def _explore(costs: torch.Tensor, speed: torch.Tensor, epsilon: float, generator: torch.Generator,
-             uniform: torch.Tensor | None = None) -> torch.Tensor:
-    """Epsilon-greedy over the allowed actions: ``costs (N, A)`` -> ``(N,)``; cars where ``uniform (N,)`` is
-    True pick uniformly among their allowed actions (exploring starts)."""
+             forced: torch.Tensor | None = None) -> torch.Tensor:
+    """Epsilon-greedy over the allowed actions: ``costs (N, A)`` -> ``(N,)``; cars with ``forced (N,) >= 0``
+    take that action instead (exploring starts)."""
     banned = stall_mask(speed)
     best = (costs.masked_fill(banned, float("inf")) - ACTION_PREFERENCE).argmin(1)
     noise = torch.rand(costs.shape, generator=generator).masked_fill(banned, -1.0)
     explore = torch.rand(costs.shape[0], generator=generator) < epsilon
-    if uniform is not None:
-        explore |= uniform
-    return torch.where(explore, noise.argmax(1), best)
+    action = torch.where(explore, noise.argmax(1), best)
+    return action if forced is None else torch.where(forced >= 0, forced, action)
 
 
 def schedule(domain, steps_per_tile: int) -> torch.Tensor:
@@ -67,50 +67,69 @@ def schedule(domain, steps_per_tile: int) -> torch.Tensor:
 
 
 class _Starts:
-    """Where restarting cars go (see ``q_learning``): a frontier tile and the tiles after it, then anywhere."""
+    """Where restarting cars go (see ``q_learning``): ``starts="jitter"``, a frontier tile and the tiles after it,
+    then anywhere; ``starts="nodes"``, the next (node, action) pairs of a sweep."""
 
     def __init__(self, domain, bounds: torch.Tensor, window: int, refresh: float, start_share: float, starts: str,
-                 sweep: float):
+                 shuffle: float):
         self.domain, self.bounds, self.window, self.refresh = domain, bounds, window, refresh
-        self.start_share, self.starts, self.sweep = start_share, starts, sweep
+        self.start_share, self.starts, self.shuffle = start_share, starts, shuffle
         if starts == "nodes":
-            blocks = sorted(domain.blocks(), key=lambda b: int(b.tile[0]))  # tile order; nodes exit first
+            blocks = domain.blocks()  # value iteration's order: the last tile first, each from its exit back
             self.node_state = torch.cat([b.state for b in blocks])
             self.node_tile = torch.cat([b.tile for b in blocks])
-            sizes = torch.tensor([len(b.nodes) for b in blocks])
-            self.first = torch.cat([torch.zeros(1, dtype=torch.long), sizes.cumsum(0)[:-1]])
-            self.count = sizes
+            self.pairs = (~stall_mask(self.node_state[:, 3])).view(-1).nonzero().squeeze(1)  # position * A + action
+            self.order, self.cursor = self.pairs, len(self.pairs)  # the first call begins a sweep
 
-    def __call__(self, n: int, step: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, n: int, step: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor,
+                                                                         torch.Tensor | None]:
+        """``n`` start states ``(n, 4)``, their tiles ``(n,)`` and their first actions ``(n,)`` (None: the
+        behaviour policy's)."""
+        if self.starts == "nodes":
+            pair = self._next_pairs(n, gen)
+            node = torch.div(pair, N_ACTIONS, rounding_mode="floor")
+            return self.node_state[node].clone(), self.node_tile[node].clone(), pair % N_ACTIONS
         k = self.domain.n_tiles
         phase = int(torch.searchsorted(self.bounds, torch.tensor(step), right=True)) - 1
-        tile = lo = None
+        tile = None
         if phase < k:  # curriculum: frontier tile f, starts in [f, f + window), some refreshes in [f, K)
             f = k - 1 - phase
             span = torch.full((n,), min(self.window, k - f), dtype=torch.float64)
             span[torch.rand(n, generator=gen) < self.refresh] = k - f
             tile = f + (torch.rand(n, generator=gen, dtype=torch.float64) * span).long().clamp(max=k - 1 - f)
-            if self.starts == "nodes" and self.sweep > 0:
-                # within the frontier tile, the nodes from its exit back to where its steps have reached
-                done = (step - int(self.bounds[phase])) / max(int(self.bounds[phase + 1] - self.bounds[phase]), 1)
-                reach = min(max(done, self.sweep), 1.0)
-                lo = torch.where(tile == f, reach - self.sweep, 0.0)
-                hi = torch.where(tile == f, reach, 1.0)
-        if self.starts == "jitter":
-            state, tile = self.domain.sample(n, gen, tile)
-        else:
-            if tile is None:
-                tile = torch.randint(0, k, (n,), generator=gen)
-            u = torch.rand(n, generator=gen, dtype=torch.float64)
-            if lo is not None:
-                u = lo + (hi - lo) * u
-            pick = self.first[tile] + (u * self.count[tile]).long().minimum(self.count[tile] - 1)
-            state, tile = self.node_state[pick].clone(), self.node_tile[pick].clone()
+        state, tile = self.domain.sample(n, gen, tile)
         if phase >= k and self.start_share > 0 and hasattr(self.domain, "start"):
             at_start = torch.rand(n, generator=gen) < self.start_share
             s0, t0 = self.domain.start(int(at_start.sum()))
             state[at_start], tile[at_start] = s0, t0
-        return state, tile
+        return state, tile, None
+
+    def _next_pairs(self, n: int, gen: torch.Generator) -> torch.Tensor:
+        """The next ``n`` pairs of the current sweep, beginning new sweeps as they run out. A sweep holds every
+        allowed (node, action) pair once, in value iteration's order moved by up to a ``shuffle`` share of the
+        pairs (a local shuffle: neighbours in one batch are different nodes)."""
+        out = []
+        while n > 0:
+            if self.cursor == len(self.order):
+                p = len(self.pairs)
+                key = torch.arange(p, dtype=torch.float64) + torch.rand(p, generator=gen, dtype=torch.float64) * (
+                    self.shuffle * p)
+                self.order, self.cursor = self.pairs[key.argsort()], 0
+            take = min(n, len(self.order) - self.cursor)
+            out.append(self.order[self.cursor:self.cursor + take])
+            self.cursor += take
+            n -= take
+        return torch.cat(out) if out else self.pairs[:0]
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """What a checkpoint must hold to continue the same sweep."""
+        if self.starts != "nodes":
+            return {}
+        return {"sweep_order": self.order, "sweep_cursor": torch.tensor(self.cursor)}
+
+    def load(self, t: dict[str, torch.Tensor]) -> None:
+        if self.starts == "nodes":
+            self.order, self.cursor = t["sweep_order"], int(t["sweep_cursor"])
 
 
 class _ActionTables:
@@ -131,14 +150,14 @@ class _ActionTables:
     def load(self, t: dict[str, torch.Tensor]) -> None:
         self.q, self.seen, self.q_true = t["q"], t["seen"], t.get("q_true")
 
-    def step(self, domain, state, tile, goal, fresh, epsilon, gen, alpha, cap) -> tuple[object, float]:
+    def step(self, domain, state, tile, goal, forced, epsilon, gen, alpha, cap) -> tuple[object, float]:
         """One batched step of every car: act, simulate, update; returns the transition and the mean |TD error|."""
         q, q_true, seen = self.q, self.q_true, self.seen
         g, m, _ = q.shape
         cars = torch.arange(state.shape[0])
         corners = domain.locate(state, tile)
         costs = _read(q, seen, corners, cap)  # (G, N, A)
-        action = _explore(costs[goal, cars], state[:, 3], epsilon, gen, fresh)
+        action = _explore(costs[goal, cars], state[:, 3], epsilon, gen, forced)
         tr = domain.step(state, tile, action)
         done = tr.terminal >= 0
         safe = Corners(tr.corners.index.clamp(max=m - 1), tr.corners.weight)
@@ -280,14 +299,15 @@ class _NodeTables:
         for k in self.NAMES:
             setattr(self, k, t.get(k))
 
-    def step(self, domain, state, tile, goal, fresh, epsilon, gen, alpha, cap) -> tuple[object, float]:
+    def step(self, domain, state, tile, goal, forced, epsilon, gen, alpha, cap) -> tuple[object, float]:
         """One batched step of every car: act, simulate, update; returns the transition and the mean |TD error|."""
         n = state.shape[0]
         corners = domain.locate(state, tile)
         costs = torch.zeros(n, N_ACTIONS)
-        if fresh is None or not bool(fresh.all()):  # exploring starts pick uniformly: no costs to read
-            costs = self.own_costs(_Points.of(corners, None if fresh is None else ~fresh), goal, n, cap)  # (N, A)
-        action = _explore(costs, state[:, 3], epsilon, gen, fresh)
+        acting = None if forced is None else forced < 0  # the cars whose action the policy chooses
+        if acting is None or bool(acting.any()):
+            costs = self.own_costs(_Points.of(corners, acting), goal, n, cap)  # (N, A)
+        action = _explore(costs, state[:, 3], epsilon, gen, forced)
         tr = domain.step(state, tile, action)
         done = tr.terminal >= 0
         next_v, next_true, landed_known = self.values(_Points.of(tr.corners, ~done), n, cap)
@@ -465,7 +485,8 @@ def q_learning(
     refresh: float = 0.1,
     start_share: float = 0.0,
     starts: str = "jitter",
-    sweep: float = 0.0,
+    sweeps: float = 6.0,
+    shuffle: float = 0.1,
     bootstrap: str = "actions",
     true_values: bool = False,
     seed: int = 0,
@@ -476,27 +497,33 @@ def q_learning(
 ) -> LowLevelResult:
     """Learn a domain's Q-grids by batched Q-learning.
 
-    Where cars start (a backward curriculum, then the whole domain): the frontier tile ``f`` moves from the
-    last tile to tile 0, ``steps_per_tile`` batched steps per tile (scaled by tile size); a car that restarts
-    starts uniformly in tiles ``[f, f + window)``, or with probability ``refresh`` in ``[f, K)`` (the tiles
-    already learned). Then ``n_steps`` batched steps start cars uniformly over the whole domain, or with
-    probability ``start_share`` at the start state. An option domain has one tile: its curriculum is
-    ``steps_per_tile`` steps in that tile. ``starts="jitter"`` puts a car near a live node (position jittered
-    by up to half a cell, heading and speed uniform on their lattices); ``starts="nodes"`` puts it exactly at a
-    live node, and its first action is uniform over the allowed ones (exploring starts). With node starts and
-    ``sweep > 0``, starts in the frontier tile move through its nodes in value iteration's order, from the exit
-    back to the entry over the tile's steps: they lie among the last ``sweep`` share of its nodes reached.
+    Where cars start, ``starts="jitter"`` (a backward curriculum, then the whole domain): the frontier tile
+    ``f`` moves from the last tile to tile 0, ``steps_per_tile`` batched steps per tile (scaled by tile size); a
+    car that restarts starts uniformly in tiles ``[f, f + window)``, or with probability ``refresh`` in
+    ``[f, K)`` (the tiles already learned). Then ``n_steps`` batched steps start cars uniformly over the whole
+    domain, or with probability ``start_share`` at the start state. An option domain has one tile: its
+    curriculum is ``steps_per_tile`` steps in that tile. A start is near a live node: the position jittered by
+    up to half a cell, heading and speed uniform on their lattices.
 
-    The update (a stable reduction of simultaneous TD errors): car ``i`` with target ``y_i`` (1 plus the
-    interpolated node value of its landing, or its terminal cost) and TD error ``delta_i = y_i - Q(s_i, a_i)``
-    reaches each corner of its state with the corner's weight ``w_i``. At every (goal, node, action) entry, the
-    increments of all cars of one batched step are reduced to ``alpha * sum_i w_i delta_i / max(1, sum_i w_i)``:
-    the plain update where the entry gets less than one unit of weight, the weight-normalised mean TD error
-    where many cars crowd it (a sum, ``index_add_``, would overshoot by the number of cars and diverge). An
-    unknown entry's first update is ``sum_i w_i y_i / sum_i w_i``. A car whose landing has no known node yet
-    teaches nothing (weight 0), and neither does a corner with weight at most ``KNOWN_WEIGHT``. Targets are
-    clamped to ``[1, cap]``, values to ``[0, cap]``: no update can leave that range, so no value can become
-    infinite or NaN.
+    ``starts="nodes"`` (exploring starts in sweeps): a car starts exactly at a live node and its first action is
+    given. Starts come from sweeps: a sweep holds every allowed (node, action) pair once, in value iteration's
+    order (the last tile first, each tile from its exit back), shuffled locally by up to a ``shuffle`` share of
+    the sweep. The run lasts about ``sweeps`` sweeps (``sweeps * pairs * rollout_len / n_cars`` batched steps);
+    ``steps_per_tile``, ``n_steps``, ``window``, ``refresh`` and ``start_share`` do not apply.
+
+    The TD target of car ``i`` (``bootstrap``): ``y_i = 1 + min_a sum_c w_c Q(c, a)`` at its landing, the least
+    interpolated action cost over the corners whose entry is known (``"actions"``), or ``y_i = 1 + sum_c w_c
+    V(c)`` with ``V(c) = Q(c, a*(c))`` the node's greedy action cost, over the known nodes (``"nodes"``: value
+    iteration's operator); at termination its terminal cost. A landing with nothing known yet teaches nothing.
+
+    The update (a stable reduction of simultaneous TD errors): car ``i`` with target ``y_i`` and TD error
+    ``delta_i = y_i - Q(s_i, a_i)`` reaches each corner of its state with the corner's weight ``w_i``. At every
+    (goal, node, action) entry, the increments of all cars of one batched step are reduced to
+    ``alpha * sum_i w_i delta_i / max(1, sum_i w_i)``: the plain update where the entry gets less than one unit
+    of weight, the weight-normalised mean TD error where many cars crowd it (a sum, ``index_add_``, would
+    overshoot by the number of cars and diverge). An unknown entry's first update is ``sum_i w_i y_i / sum_i
+    w_i``. Targets are clamped to ``[1, cap]``, values to ``[0, cap]``: no update can leave that range, so no
+    value can become infinite or NaN.
 
     Args:
         domain: an ``OptionDomain`` or ``TrackDomain``.
@@ -510,7 +537,9 @@ def q_learning(
         refresh: share of curriculum starts anywhere at or after the frontier.
         start_share: share of final-phase starts at the start state (track domains).
         starts: ``"jitter"`` or ``"nodes"`` (see above).
-        sweep: share of the frontier tile's nodes where node starts lie (0: anywhere in the tile).
+        sweeps: node starts: how many sweeps the run lasts.
+        shuffle: node starts: how far (a share of the sweep) a pair may move from value iteration's order.
+        bootstrap: ``"actions"`` or ``"nodes"`` (see above).
         true_values: also learn the true cost of each goal's greedy policy.
         seed: seed of this learner's own ``torch.Generator``.
         checkpoint: where to save the whole learning state periodically and resume from it; a resumed run
@@ -520,11 +549,14 @@ def q_learning(
     gen = torch.Generator().manual_seed(seed)
     g = domain.n_goals
     bounds = schedule(domain, steps_per_tile)
-    total = int(bounds[-1]) + n_steps
     tables = _NodeTables.empty(domain, true_values) if bootstrap == "nodes" else _ActionTables(domain, true_values, cap)
-    restart = _Starts(domain, bounds, window, refresh, start_share, starts, sweep)
+    restart = _Starts(domain, bounds, window, refresh, start_share, starts, shuffle)
+    if starts == "nodes":
+        total = max(1, math.ceil(sweeps * len(restart.pairs) * rollout_len / n_cars))
+    else:
+        total = int(bounds[-1]) + n_steps
 
-    state, tile = restart(n_cars, 0, gen)
+    state, tile, first_action = restart(n_cars, 0, gen)
     goal = torch.randint(0, g, (n_cars,), generator=gen)
     age = torch.zeros(n_cars, dtype=torch.long)
     t0, td_sum, first = time.perf_counter(), 0.0, 0
@@ -532,13 +564,16 @@ def q_learning(
     if saved is not None:
         saved_tensors, counters = saved
         tables.load(saved_tensors)
+        restart.load(saved_tensors)
         state, tile, goal, age = (saved_tensors[k] for k in ("state", "tile", "goal", "age"))
+        first_action = saved_tensors.get("first_action")
         gen.set_state(saved_tensors["generator"])
         first, td_sum = counters["step"], counters["td_sum"]
     for step in range(first, total):
         epsilon = epsilon_start + (epsilon_end - epsilon_start) * step / max(total - 1, 1)
-        fresh = age == 0 if starts == "nodes" else None  # exploring starts: the first action is uniform
-        tr, td_abs = tables.step(domain, state, tile, goal, fresh, epsilon, gen, alpha, cap)
+        # exploring starts: a car's first action is its start pair's
+        forced = None if first_action is None else torch.where(age == 0, first_action, -1)
+        tr, td_abs = tables.step(domain, state, tile, goal, forced, epsilon, gen, alpha, cap)
         td_sum += td_abs
         done = tr.terminal >= 0
         age += 1
@@ -546,10 +581,12 @@ def q_learning(
         state, tile = tr.state, tr.tile
         n_new = int(restart_now.sum())
         if n_new:
-            fresh_state, fresh_tile = restart(n_new, step + 1, gen)
+            fresh_state, fresh_tile, fresh_action = restart(n_new, step + 1, gen)
             state = state.clone()
             state[restart_now], tile = fresh_state, tile.clone()
             tile[restart_now] = fresh_tile
+            if fresh_action is not None:
+                first_action[restart_now] = fresh_action
             goal[restart_now] = torch.randint(0, g, (n_new,), generator=gen)
             age[restart_now] = 0
         if (step + 1) % log_every == 0:
@@ -559,8 +596,10 @@ def q_learning(
             log("perf/updates_per_s", (step + 1 - first) * n_cars / elapsed, step + 1)
             td_sum = 0.0
         if checkpoint.due():
-            checkpoint.save({**tables.tensors(), "state": state, "tile": tile, "goal": goal, "age": age,
-                             "generator": gen.get_state()}, {"step": step + 1, "td_sum": td_sum})
+            extra = {} if first_action is None else {"first_action": first_action}
+            checkpoint.save({**tables.tensors(), **restart.tensors(), **extra, "state": state, "tile": tile,
+                             "goal": goal, "age": age, "generator": gen.get_state()},
+                            {"step": step + 1, "td_sum": td_sum})
     q, v_true = tables.result(domain, cap)
     checkpoint.clear()
     return LowLevelResult(q, v_true, {"updates": total * n_cars, "resumed_at": first,
