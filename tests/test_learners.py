@@ -117,7 +117,22 @@ def test_qlearning_curriculum_learns_a_longer_track_that_replays():
     ("window", 0, r"low_level\.window must be a positive integer \(1, 2, \.\.\.\); got 0"),
     ("refresh", 1.5, r"low_level\.refresh must be in \[0, 1\]; got 1.5"),
     ("start_share", -0.1, r"low_level\.start_share must be in \[0, 1\]; got -0.1"),
+    ("starts", "grid", r"low_level\.starts must be one of jitter, nodes; got 'grid'"),
+    ("bootstrap", "values", r"low_level\.bootstrap must be one of actions, nodes; got 'values'"),
+    ("sweeps", 0, r"low_level\.sweeps must be > 0; got 0"),
+    ("shuffle", 2.0, r"low_level\.shuffle must be in \[0, 1\]; got 2.0"),
+    ("options", {"sweeps": -1}, r"low_level\.options\.sweeps must be > 0; got -1"),
+    ("options", {"alpha": 0}, r"low_level\.options\.alpha must be in \(0, 1\]; got 0"),
+    ("options", {"sweep": 3}, r"low_level\.options\.sweep is not a Q-learning setting; the settings are n_cars, "),
 ])
 def test_qlearning_curriculum_keys_are_validated(key, value, message):
     with pytest.raises(ValueError, match=message):
         QLearning(**{key: value})
+
+
+def test_qlearning_options_replace_the_flat_settings_for_option_domains_only():
+    learner = QLearning(alpha=0.3, options={"alpha": 1.0, "starts": "nodes"})
+    assert learner.settings(for_options=False)["alpha"] == 0.3
+    assert learner.settings(for_options=True) == {**learner.settings(for_options=False), "alpha": 1.0,
+                                                  "starts": "nodes"}
+    assert learner.describe()["options"] == {"alpha": 1.0, "starts": "nodes"}  # part of the library's name

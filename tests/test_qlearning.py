@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import ta_torch.learners.qlearning as ql
+from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, OptionDomain
 from ta_torch.grid import interpolate
 from ta_torch.learners import QLearning, ValueIteration
@@ -182,3 +183,26 @@ def test_exploring_start_sweeps_reach_value_iterations_true_costs_where_the_opti
     # and the true cost promises what the option then takes
     promised = _true_cost(domain, learned.v_true, start, goal)
     assert float((promised - steps).abs().mean()) < 0.5
+
+
+def test_node_start_learning_resumes_from_its_checkpoint_to_the_same_result(tmp_path, monkeypatch):
+    domain = OptionDomain(True, GridSpacing(dx=0.25, dy=0.25), Partition(2, 1, 1), PseudoReward())
+    learner = QLearning(n_cars=512, seed=1, options={"starts": "nodes", "sweeps": 2, "rollout_len": 2, "alpha": 1.0,
+                                                     "bootstrap": "nodes"})
+    straight = learner.learn(domain, true_values=True)
+    saves = []
+    save = Checkpoint.save
+
+    def save_then_die(self, tensors, state):
+        save(self, tensors, state)
+        saves.append(state["step"])
+        if len(saves) == 5:
+            raise KeyboardInterrupt  # killed right after its fifth checkpoint
+
+    monkeypatch.setattr(Checkpoint, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        learner.learn(domain, true_values=True, checkpoint=Checkpoint(tmp_path / "ql.safetensors", every_s=0.0))
+    monkeypatch.setattr(Checkpoint, "save", save)
+    resumed = learner.learn(domain, true_values=True, checkpoint=Checkpoint(tmp_path / "ql.safetensors", every_s=1e9))
+    assert resumed.stats["resumed_at"] == saves[-1] > 0
+    assert torch.equal(resumed.q, straight.q) and torch.equal(resumed.v_true, straight.v_true)

@@ -16,6 +16,7 @@ shuffle: 0.1         # node starts: a pair moves at most this share of a sweep f
 bootstrap: actions   # TD targets from the landing's least interpolated action cost | nodes: interpolated node values
 seed: ${seed}
 options:             # the option library (both option sets): these replace the settings above
+  n_cars: 4096
   starts: nodes      # exploring starts: each sweep starts a car at every (node, action) pair, exit first
   sweeps: 6
   rollout_len: 1     # one step per start: only transitions from nodes, the points value iteration backs up
