@@ -1,16 +1,20 @@
-"""Epsilon-greedy Q-learning with thousands of cars at once on interpolated Q-grids (the paper's learner).
+"""Batched Q-learning with thousands of cars at once on interpolated Q-grids (the paper's learner).
 
-Cars act epsilon-greedily for their own goal through the simulator (``domain.step``) and restart when they
-terminate or after ``rollout_len`` steps. Where they restart follows a backward curriculum over the tiles
-(the frontier moves from the finish to the start, so that values are learned where the tiles ahead already
-have them), then the whole domain (see ``q_learning``). Q-learning is off-policy and the dynamics do not
-depend on the goal, so every transition updates **all G goals** (their targets differ only at termination).
+Cars drive the simulator (``domain.step``), one batched step at a time, and every transition is a TD update.
+Q-learning is off-policy and the dynamics do not depend on the goal, so every transition updates **all G
+goals** (their targets differ only at termination). Two ways of running it share this module:
 
-A TD target bootstraps from the node values ``V(n) = Q(n, a*(n))``, ``a*`` the greedy action at node ``n``,
-interpolated at the landing point: ``y = 1 + sum_c w_c V(c)``. That is the Bellman operator value iteration
-applies (``value_iteration``), so both learners have the same fixed point on the grid; the node values are
-kept beside ``Q`` and refreshed for every node an update touches, which makes a target a ``(C, G)`` read instead
-of a ``(C, A, G)`` one.
+- The flat baseline (``starts="jitter"``, ``bootstrap="actions"``): cars act epsilon-greedily for their own goal
+  and restart when they terminate or after ``rollout_len`` steps, near live nodes, following a backward
+  curriculum over the tiles (the frontier moves from the finish to the start), then anywhere. A target reads
+  the landing's least interpolated action cost, ``1 + min_a sum_c w_c Q(c, a)`` (``_ActionTables``).
+- The option library (``starts="nodes"``, ``bootstrap="nodes"``): exploring starts. Sweep after sweep, a car
+  starts at every allowed (node, action) pair, in value iteration's order (from the exit back); on this
+  deterministic simulator one transition from a node gives its entry's exact target. A target reads the
+  landing's interpolated node values, ``1 + sum_c w_c V(c)`` with ``V(c) = Q(c, a*(c))`` the node's greedy
+  action: the Bellman operator ``value_iteration`` applies, so both learners have the same fixed point on
+  the grid. The node values are kept beside ``Q`` and brought up to date by each update (``_NodeTables``), so
+  a target reads ``C x G`` numbers instead of ``C x A x G``.
 
 Entries ``(node, action)`` that no transition has reached yet are *unknown* (``seen``): the learner's own
 interpolation reads only the known corners (weights renormalised), an entry's first update sets it to the
@@ -20,8 +24,8 @@ every one of the nine actions at all four corners must first be taught out of. T
 by their weights and simultaneous ones are reduced per entry (see ``q_learning``). Beside the (pseudo-)costs
 ``Q`` it learns ``Q_true``: the cost of the greedy policy of ``Q`` without pseudo-reward.
 
-Glossary: ``N`` cars, ``C`` corners of a point, ``M`` grid nodes, ``A`` actions, ``G`` goals; tables are
-node-major, ``(M, A, G)``, so that one corner's values for all goals (and actions) are one contiguous row.
+Glossary: ``N`` cars, ``C`` corners of a point, ``M`` grid nodes, ``A`` actions, ``G`` goals. ``_NodeTables``
+are node-major, ``(M, A, G)``, so that one corner's values for all goals (and actions) are one contiguous row.
 """
 
 from __future__ import annotations
@@ -253,7 +257,8 @@ UNKNOWN_ACTION = 255  # ``best`` at a node with no known allowed action
 
 @dataclass
 class _NodeTables:
-    """The learner's node-major tables. Unknown entries hold 0 here (the cap is applied where they are read).
+    """Action values bootstrapped from interpolated node values (``bootstrap="nodes"``), in node-major tables.
+    Unknown entries hold 0 here (the cap is applied where they are read).
 
     Attributes:
         q, q_true: ``(M, A, G)`` float32 action costs and true costs (``q_true`` None without true values).
@@ -444,16 +449,17 @@ class _NodeTables:
 
     def result(self, domain, cap: float) -> tuple[torch.Tensor, torch.Tensor | None]:
         """``(G, M, A)`` action costs with ``cap`` at unknown entries, and ``(G, M)`` true costs of the greedy
-        action (``cap`` at unknown nodes) or None."""
+        action (``cap`` at unknown nodes) or None. The tables are given up on the way (they are as large)."""
+        v_true = None
+        if self.v_true is not None:
+            v_true = self.v_true.t().contiguous().masked_fill_(~self.known[None], cap)
+        self.q_true = None
         m, a, g = self.q.shape
         q = torch.empty(g, m, a)
         for start in range(0, m, 256):  # blocks of nodes: a cache-friendly transpose, some 5x faster than one
             q[:, start:start + 256] = self.q[start:start + 256].permute(2, 0, 1)
-        q.masked_fill_(~self.seen[None], cap)
-        v_true = None
-        if self.v_true is not None:
-            v_true = self.v_true.t().contiguous().masked_fill_(~self.known[None], cap)
-        return q, v_true
+        self.q = None
+        return q.masked_fill_(~self.seen[None], cap), v_true
 
 
 def _weighted_sums(per_car: torch.Tensor, car: torch.Tensor, weight: torch.Tensor, slot: torch.Tensor,
