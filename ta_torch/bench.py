@@ -12,6 +12,8 @@ Measures, in one run and on one machine:
 5. environment steps per second of the Gymnasium racecar on m4 with 1,024 cars (``--envs``): the vector
    environment (``make_vec(..., vectorization_mode="vector_entry_point")``, one batched step) against
    ``gymnasium.vector.SyncVectorEnv`` over as many single environments (``vectorization_mode="sync"``).
+6. transitions per second of Q-learning's all-goal update on the straight option domain, for both TD targets
+   (``bench_qlearning``; section ``qlearning``).
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints Markdown tables
 and writes JSON (``--out``, default ``bench.json``). ``--only`` runs some sections (default: all of them).
@@ -33,14 +35,14 @@ import torch.nn.functional as F
 
 from ta_torch import reference
 from ta_torch.grid import UniformGrid, interpolate
-from ta_torch.sim import HEADING_STEP, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
+from ta_torch.sim import HEADING_STEP, N_ACTIONS, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
 from ta_torch.track import STANDARD_TRACKS, Track, standard_track
 
 SIZES = (1, 1024, 65536, 262144)
 QUICK_SIZES = (1, 1024, 16384)
 RATIO_N = 65536
 ENVS_N = 1024
-SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs")
+SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning")
 
 
 def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -217,6 +219,42 @@ def bench_envs(n: int, gen: torch.Generator, target_s: float, repeats: int) -> d
             "sync_vector_env_steps_per_s": rates["sync"], "ratio": rates["vector_entry_point"] / rates["sync"]}
 
 
+def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
+    """Q-learning's all-goal update on the straight option domain (every transition updates all G goals),
+    transitions per second of the batched learning loop, for both TD targets: ``bootstrap="nodes"`` with the
+    option library's exploring starts (``conf/low_level/qlearning.yaml``, ``options``) and ``bootstrap="actions"``
+    with the flat baseline's jittered starts. The default is the 5x5x4 partition (100 goals) on the SPEC grid;
+    ``quick``: 2x2x1 on a 0.25 m grid."""
+    from ta_torch.domain import GridSpacing, OptionDomain
+    from ta_torch.learners import q_learning
+    from ta_torch.partition import Partition, PseudoReward
+
+    spacing, partition = (GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1)) if quick else (GridSpacing(),
+                                                                                          Partition(5, 5, 4))
+    domain = OptionDomain(False, spacing, partition, PseudoReward())
+    n_cars = 4096
+    settings = {
+        "nodes": {"starts": "nodes", "rollout_len": 1, "alpha": 1.0, "bootstrap": "nodes"},
+        "actions": {"starts": "jitter", "bootstrap": "actions"},
+    }
+    rows = []
+    for name, kw in settings.items():
+        rates = []
+
+        def log(tag, value, step, rates=rates):
+            if tag == "perf/updates_per_s":
+                rates.append(value)
+
+        if name == "nodes":  # about ``steps`` batched steps of starts
+            kw = {**kw, "sweeps": steps * n_cars / (domain.n_nodes * N_ACTIONS)}
+        else:
+            kw = {**kw, "steps_per_tile": 0, "n_steps": max(1, steps // 10)}  # some 30x slower: fewer steps
+        result = q_learning(domain, n_cars=n_cars, true_values=True, seed=seed, log=log, log_every=1, **kw)
+        rows.append({"bootstrap": name, "starts": kw["starts"], "goals": domain.n_goals, "n_cars": n_cars,
+                     "steps": result.stats["updates"] // n_cars, "transitions_per_s": rates[-1]})
+    return {"domain": f"straight option domain, {partition.name}, grid {spacing.dx} m", "results": rows}
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -273,6 +311,14 @@ def markdown(results: dict[str, Any]) -> str:
             f"| RacecarVectorEnv (make_vec, vector_entry_point) | {_fmt(envs['vector_env_steps_per_s'])} |",
             f"| gymnasium.vector.SyncVectorEnv (make_vec, sync) | {_fmt(envs['sync_vector_env_steps_per_s'])} |",
             f"| ratio vector / sync | {_fmt(envs['ratio'], 'x')} |"]))
+    ql = results.get("qlearning")
+    if ql is not None:
+        lines = [f"| Q-learning all-goal update, {ql['domain']}, 4,096 cars | goals | transitions/s |",
+                 "|---|---:|---:|"]
+        for row in ql["results"]:
+            lines.append(f"| bootstrap={row['bootstrap']}, starts={row['starts']} | {row['goals']} "
+                         f"| {_fmt(row['transitions_per_s'])} |")
+        parts.append("\n".join(lines))
     if results.get("sim", {}).get("compile_s") is not None:
         parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
     return "\n\n".join(parts)
@@ -292,6 +338,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--envs", type=int, default=None, help=f"cars of the environment section (default {ENVS_N})")
     parser.add_argument("--only", type=lambda s: s.split(","), default=list(SECTIONS),
                         help=f"comma-separated sections to run, of {','.join(SECTIONS)} (default: all)")
+    parser.add_argument("--ql-steps", type=int, default=None,
+                        help="batched steps of the Q-learning rows (default 200)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     parser.add_argument("--algorithm1", action=argparse.BooleanOptionalAction, default=True,
@@ -339,6 +387,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                                  (1, 1, 1) if args.quick else (5, 5, 4))
     if "envs" in args.only:
         results["envs"] = bench_envs(args.envs or ENVS_N, gen, target_s, repeats)
+    if "qlearning" in args.only:
+        ql_steps = args.ql_steps or (20 if args.quick else 200)
+        results["qlearning"] = bench_qlearning(ql_steps, args.quick, args.seed)
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

@@ -18,7 +18,7 @@ def test_bench_quick_smoke(tmp_path, capsys):
             "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs", "qlearning"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -40,7 +40,12 @@ def test_bench_quick_smoke(tmp_path, capsys):
     envs = results["envs"]
     assert envs["n"] == 16 and envs["track"] == "m4" and envs["vector_env_steps_per_s"] > 0
     assert envs["ratio"] == envs["vector_env_steps_per_s"] / envs["sync_vector_env_steps_per_s"]
+    ql = results["qlearning"]["results"]
+    assert [row["bootstrap"] for row in ql] == ["nodes", "actions"]
+    for row in ql:
+        assert row["goals"] == 4 and row["steps"] >= 1 and row["transitions_per_s"] > 0
     table = capsys.readouterr().out
+    assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
     assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
     assert "| AbstractQLearning.learn, explore phase | 32 |" in table
