@@ -159,7 +159,7 @@ def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | 
     lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
                         checkpoint=checkpoint)
     for kind, opts in lib.sets.items():
-        _check_finite(f"option library ({kind})", opts.q, opts.v_true)
+        _check_finite(f"option library ({kind})", *(table.values for table in opts.tables().values()))
     save_library(lib, path)
     log.info("option library: learned in %.1f s CPU, saved to %s", lib.stats["cpu_s"], path)
     return lib, False
@@ -190,7 +190,8 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "steps": lap.steps, "finished": lap.finished, **times,
         "abstract": {**p.abstract.describe(), **result.stats},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
-                    "wall_s": library.stats.get("wall_s"), "stats": library.stats},
+                    "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
+                    "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
     }

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import NamedTuple
 
-from ta_torch.domain import GridSpacing
+from ta_torch.domain import GridSpacing, live_nodes
 from ta_torch.errors import UserError
 from ta_torch.partition import Partition
 from ta_torch.sim import N_ACTIONS
@@ -20,9 +20,12 @@ from ta_torch.track import Track
 FLOAT = 4
 CORNERS = 4  # x and y are interpolated, heading and velocity looked up (grid.UniformGrid.exact)
 DEFAULT_CHUNK_NODES = 16384
-# A sparse transition row holds 4 corners of (int64 index + float32 weight), and building it simulates
-# the 9 successors of a chunk in float64: a generous per-row working set.
+# A sparse successor row holds 4 corners of (int64 index + float32 weight), and building it simulates the node's
+# step in float64: a generous per-row working set (one row per node: learners.value_iteration).
 ROW_BYTES = 4 * (8 + 4) + 8 * 40
+# Per (entry, option) of an option-model table in memory: outcome code, goal cell, next node (int32), offset (2 x
+# float32); and while a table is read, its compressed bytes beside it.
+OUTCOME_BYTES = 1 + 1 + 4 + 8
 # A car of a batched learner: float64 states (current, next, resampled, local frames), corners and weights of
 # where it is and where it lands, masks and indices. Goal-independent.
 CAR_BYTES = 1024
@@ -70,9 +73,10 @@ def _track_nodes(track: Track, spacing: GridSpacing) -> int:
 
 
 def vi_working_bytes(chunk_nodes: int, values_width: int, block_nodes: int) -> int:
-    """Value iteration: one chunk's backup of ``values_width`` columns, and the block's transition matrices."""
-    chunk = chunk_nodes * N_ACTIONS * (values_width * FLOAT * 2 + ROW_BYTES) * 4
-    return chunk + block_nodes * N_ACTIONS * CORNERS * (8 + 4)
+    """Value iteration: the block's successor rows and its successor values, and one chunk's new values (the
+    positions of a chunk are backed up a few at a time, in slabs that stay in the cache)."""
+    goals = max(1, values_width // 2)
+    return block_nodes * (ROW_BYTES + goals * FLOAT) + chunk_nodes * values_width * FLOAT * 3
 
 
 def cars_bytes(n_cars: int, n_goals: int, per_goal: int = CAR_GOAL_BYTES) -> int:
@@ -85,16 +89,22 @@ def flat_bytes(track: Track, spacing: GridSpacing, chunk_nodes: int = DEFAULT_CH
     return _track_nodes(track, spacing) * (N_ACTIONS + 2) * FLOAT + chunk_nodes * N_ACTIONS * ROW_BYTES * 4
 
 
+def _live(spacing: GridSpacing, turn: bool) -> int:
+    """Live nodes of a tile type's grid (``domain.live_nodes``): all of a straight's, about 65% of a turn's box."""
+    return len(live_nodes(spacing.tile_grid(turn), turn))
+
+
+def stored_sets_bytes(spacing: GridSpacing, partition: Partition) -> int:
+    """Both option sets in memory: successor values and true costs, ``G`` float32 each, at the live nodes."""
+    g = partition.n_cells
+    return sum(_live(spacing, turn) * g * 2 * FLOAT for turn in (False, True))
+
+
 def library_bytes(spacing: GridSpacing, partition: Partition, chunk_nodes: int = DEFAULT_CHUNK_NODES) -> int:
     """The option library learned by value iteration (the default learner): both sets and the working set."""
     g = partition.n_cells
-    total = 0
-    for turn in (False, True):
-        m = spacing.tile_grid(turn).n_nodes
-        total += g * m * (N_ACTIONS + 1) * FLOAT  # q and v_true, kept for both kinds
     m = spacing.tile_grid(True).n_nodes  # working set while learning the larger (turn) set
-    total += m * 2 * g * FLOAT + chunk_nodes * N_ACTIONS * (2 * g * FLOAT * 2 + ROW_BYTES) * 4
-    return total
+    return stored_sets_bytes(spacing, partition) + m * 2 * g * FLOAT + vi_working_bytes(chunk_nodes, 2 * g, m)
 
 
 def _learner_parts(learner, n_goals: int, table_nodes: int, block_nodes: int, true_values: bool) -> list[Part]:
@@ -131,8 +141,11 @@ def library_parts(spacing: GridSpacing, partition: Partition, learner=None) -> l
     if learner is None:
         return [Part("option sets and working set", library_bytes(spacing, partition), fix)]
     g = partition.n_cells
-    stored = sum(g * spacing.tile_grid(turn).n_nodes * (N_ACTIONS + 1) * FLOAT for turn in (False, True))
     m = spacing.tile_grid(True).n_nodes  # the larger (turn) set is the peak
+    stored = stored_sets_bytes(spacing, partition)
+    if getattr(learner, "n_cars", None) is not None:  # learners without successor values keep 9 action costs a node
+        stored = sum(g * _live(spacing, turn) * (N_ACTIONS + 1) * FLOAT for turn in (False, True)) + \
+            g * m * N_ACTIONS * FLOAT  # and the (G, M, A) table the learner returns
     return [Part(f"option sets ({g} goals)", stored, fix)] + _learner_parts(learner, g, m, m, true_values=True)
 
 
@@ -157,13 +170,12 @@ def abstract_parts(spacing: GridSpacing, partition: Partition, abstract, track: 
         entries = min(entries, track.n_tiles * samples * g)
     fix = "fewer goal sets (partition.n_u, n_h, n_v) or fewer samples (abstract.samples_per_cell)"
     parts = [Part("onward values of the model entries (G x G each)", entries * g * g * FLOAT, fix)]
-    outcome = 2 + 8 + 32  # per (entry, option): two flags, a cell, a float64 end state
     if getattr(abstract, "precompute", False):
         # 8 context tables of (entry, option) outcomes over their whole entry bands, and one build batch
-        parts += [Part("option model tables", 8 * band * g * outcome, GRID_FIX),
+        parts += [Part("option model tables", 8 * band * g * OUTCOME_BYTES, GRID_FIX),
                   Part("option model build batch", cars_bytes(300_000 // g * g, 1, 0), GRID_FIX)]
     else:
-        parts.append(Part("outcome tables of the entries reached", entries * g * outcome, fix))
+        parts.append(Part("outcome tables of the entries reached", entries * g * OUTCOME_BYTES, fix))
     return parts
 
 

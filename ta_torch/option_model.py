@@ -10,10 +10,13 @@ A context's table runs all G options from each node of its **entry band** (see `
 start node. The entry band holds the grid nodes a car can snap to one step past the previous tile's exit
 edge: ``0 <= x <= v cos h``, ``|y| <= 0.5``, ``|h| < 90 deg`` and ``v > 0``, in the entry frame. For each
 (entry node, option) the table keeps:
-- whether the option finished the track, failed (was cut off), or was skipped: not run at all, because
-  its true cost from there is at least the step limit or ``prune_margin`` prunes it;
-- the goal cell it ended in;
-- its end state.
+- ``code``: whether the option went on into the next tile, finished the track, failed (was cut off), or was
+  skipped: not run at all, because its true cost from there is at least the step limit or ``prune_margin``
+  prunes it;
+- ``cell``: the goal cell it ended in;
+- its end state in the next tile's option frame (``next``): the nearest grid node (``next_key``, which also gives
+  the exact heading and speed) and the offset of the position from it (``next_offset``, float32 metres rounded
+  toward zero: within 2e-9 m, and the nearest node stays the nearest).
 A state outside the band is simulated when first met and added to the table in memory. That happens, for
 example, under ``snap_cells > 1``, where double rounding can move a node.
 
@@ -38,12 +41,15 @@ from ta_torch import sim, store
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid
 from ta_torch.library import KEYS, library_metadata, library_tensors
-from ta_torch.options import OptionExecutor, OptionLibrary, run_options
-from ta_torch.track import START_X, make_track
+from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
+from ta_torch.sim import HEADING_STEP, SPEED_STEP, STRAIGHT_ON, wrap_index
+from ta_torch.track import START_X, exit_frame, make_track, tile_margin
 
-# 5: options never speed up straight on into a wall from a stop; 4: written by ta_torch.store (kind, dynamics
-# version, checksums); 3: options not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
-FORMAT_VERSION = "5"
+# 6: one outcome code, end states as the next tile's node and an offset, compressed; 5: options never speed up
+# straight on into a wall from a stop; 4: written by ta_torch.store (kind, dynamics version, checksums); 3: options
+# not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
+FORMAT_VERSION = "6"
+GOING, FINISHED, FAILED, SKIPPED = 0, 1, 2, 3  # outcome codes
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
@@ -157,11 +163,15 @@ class _Rows:
         return {"keys": self.keys, **{k: v[:len(self.keys)].contiguous() for k, v in self.columns.items()}}
 
 
+def _cell_dtype(n_cells: int) -> torch.dtype:
+    return torch.uint8 if n_cells <= 255 else torch.int16 if n_cells <= 32767 else torch.int32
+
+
 class ContextModel:
     """The outcome table of one context: a two-tile track (one tile before the finish) standing in for every tile
     of that context, and every option's outcome from each entry state seen so far."""
 
-    COLUMNS = ("finished", "failed", "skipped", "cell", "end")
+    COLUMNS = ("code", "cell", "next_key", "next_offset")
 
     def __init__(self, context: str, library: OptionLibrary, settings: ModelSettings):
         if context not in CONTEXTS:
@@ -179,28 +189,52 @@ class ContextModel:
         self.online = 0  # entry states simulated on demand (not in the stored table)
 
     def simulate(self, local: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Run every option from option-frame states ``(n, 4)`` in tile 0: ``finished, failed, skipped (n, G)``,
-        ``cell (n, G)`` and ``end (n, G, 4)`` (world states of the context's track)."""
-        n, g, cfg = local.shape[0], self.n_goals, self.settings
-        start = self.frames.to_world(local, torch.zeros(n, dtype=torch.long))
+        """Run every option from option-frame states ``(n, 4)`` in tile 0: the columns ``code, cell (n, G)``,
+        ``next_key (n, G)`` and ``next_offset (n, G, 2)`` (see the module docstring)."""
+        n, g = local.shape[0], self.n_goals
+        out, _, _ = self.simulate_pairs(local.repeat_interleave(g, 0), torch.arange(g).repeat(n))
+        return {name: value.view(n, g, *value.shape[1:]) for name, value in out.items()}
+
+    def simulate_pairs(self, local: torch.Tensor, goal: torch.Tensor, record: bool = False):
+        """Run option ``goal[i]`` from option-frame state ``local[i] (P, 4)`` in tile 0: the columns of each pair
+        ``(P,)`` (``next_offset (P, 2)``), the end states (world frame of the context's track) and, with ``record``,
+        ``(P, 3)``: whether the run crossed the exit edge onto a point outside a next straight, left turn or right
+        turn (finally, or in the look-ahead of a stopped car; ``build_tables``)."""
+        cfg = self.settings
+        p = local.shape[0]
+        start = self.frames.to_world(local, torch.zeros(p, dtype=torch.long))
         # An option is expected to take V_g(s) steps (its true cost); on the track it can take longer only when it
         # lands past its exit outside the next tile and crashes there, again and again. Cut it off after
         # ``stuck_slack`` steps more than expected (and never later than the step limit). Options expected to take the
         # step limit or more, and those more than ``prune_margin`` steps slower here than the fastest, are not run:
         # they are stored as skipped from this state.
-        costs = self.executor.true_costs(start, torch.zeros(n, dtype=torch.long))
-        expected = costs.reshape(-1)
+        costs = self.executor.true_costs(start, torch.zeros(p, dtype=torch.long))
+        expected = costs.gather(1, goal[:, None])[:, 0]
         limit = (expected.ceil() + cfg.stuck_slack).clamp(max=cfg.option_step_limit)
         hopeless = expected >= cfg.option_step_limit
         if cfg.prune_margin is not None:
-            hopeless |= (costs > costs.amin(1, keepdim=True) + cfg.prune_margin).reshape(-1)
+            hopeless |= expected > costs.amin(1) + cfg.prune_margin
         limit = torch.where(hopeless, 0, limit).long()
-        tile = torch.zeros(n * g, dtype=torch.long)
-        goal = torch.arange(g).repeat(n)
-        ran = run_options(self.executor, start.repeat_interleave(g, 0), tile, goal, limit)
+        tile = torch.zeros(p, dtype=torch.long)
+        ran, illegal = _run_recording(self.executor, start, tile, goal, limit, self.context[0] == "L", record)
         cell = self.executor.exit_cell(ran.state, tile)
-        return {"finished": ran.finished.view(n, g), "failed": ran.failed.view(n, g), "skipped": hopeless.view(n, g),
-                "cell": cell.view(n, g), "end": ran.state.view(n, g, 4)}
+        code = torch.full((p,), GOING, dtype=torch.uint8)
+        code[ran.finished] = FINISHED
+        code[ran.failed] = FAILED
+        code[hopeless] = SKIPPED
+        out = {"code": code, "cell": cell.to(_cell_dtype(self.n_goals))}
+        out["next_key"], out["next_offset"] = self._encode_next(code, ran.state)
+        return out, ran.state, illegal
+
+    def _encode_next(self, code: torch.Tensor, end: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The next-tile columns of runs that went on, from their end states (world frame of the context's track)."""
+        key = torch.zeros(len(code), dtype=torch.int32)
+        offset = torch.zeros(len(code), 2, dtype=torch.float32)
+        going = code == GOING
+        if self.track.n_tiles > 1 and bool(going.any()):
+            nxt = self.frames.to_local(end[going], torch.ones(int(going.sum()), dtype=torch.long))
+            key[going], offset[going] = encode_state(nxt, self.next_set.grid)
+        return key, offset
 
     def add(self, local: torch.Tensor, key: torch.Tensor, batch: int = _CARS_PER_BATCH) -> None:
         """Simulate and store the outcomes of states ``(n, 4)`` with distinct keys not yet in the table."""
@@ -219,13 +253,16 @@ class ContextModel:
             self.online += len(first)
             self.add(local[new[first]], key[new[first]])
             pos, found = self.outcomes.find(key)
-        out = {name: self.outcomes.get(name, pos) for name in self.COLUMNS}
-        n, g = key.shape[0], self.n_goals
-        end = out.pop("end").reshape(n * g, 4)
-        nxt_tile = torch.full((n * g,), min(1, self.track.n_tiles - 1), dtype=torch.long)
-        out["next"] = self.frames.to_local(end, nxt_tile).view(n, g, 4)
-        out["pos"] = pos
+        code = self.outcomes.get("code", pos)
+        out = {"finished": code == FINISHED, "failed": code == FAILED, "skipped": code == SKIPPED,
+               "cell": self.outcomes.get("cell", pos).long(), "next": self._next(pos), "pos": pos}
         return out
+
+    def _next(self, pos: torch.Tensor) -> torch.Tensor:
+        """``(n, G, 4)`` float64 end states of rows ``pos`` in the next tile's option frame."""
+        key = self.outcomes.get("next_key", pos)
+        offset = self.outcomes.get("next_offset", pos)
+        return decode_state(key.reshape(-1), offset.reshape(-1, 2), self.next_set.grid).view(*key.shape, 4)
 
     def onward(self, pos: torch.Tensor) -> torch.Tensor:
         """``(n, G, G)``: every option's true cost from each outcome of rows ``pos`` (``inf`` where the option
@@ -233,11 +270,10 @@ class ContextModel:
         rows, found = self._onward.find(pos)
         if not bool(found.all()):
             new = torch.unique(pos[~found])
-            going = going_on({c: self.outcomes.get(c, new) for c in ("finished", "failed", "skipped")}).reshape(-1)
+            going = (self.outcomes.get("code", new) == GOING).reshape(-1)
             onward = torch.full((len(new) * self.n_goals, self.n_goals), float("inf"))
             if self.track.n_tiles > 1 and bool(going.any()):
-                end = self.outcomes.get("end", new).reshape(-1, 4)[going]
-                local = self.frames.to_local(end, torch.ones(len(end), dtype=torch.long))
+                local = self._next(new).reshape(-1, 4)[going]
                 onward[going] = self.next_set.true_costs_all_goals(local)
             self._onward.append(new, {"onward": onward.view(len(new), self.n_goals, self.n_goals)})
             rows, found = self._onward.find(pos)
@@ -248,7 +284,8 @@ class ContextModel:
     def save(self, path: Path, fingerprint: str, stats: dict) -> None:
         meta = {"context": self.context, "library": fingerprint,
                 "settings": json.dumps(asdict(self.settings), sort_keys=True), "stats": json.dumps(stats)}
-        store.write(Path(path), STORE_KIND, self.outcomes.export(), meta)
+        tensors = self.outcomes.export()
+        store.write(Path(path), STORE_KIND, tensors, meta, compress=list(tensors))
 
     @classmethod
     def load(cls, path: Path, context: str, library: OptionLibrary, fingerprint: str,
@@ -264,11 +301,13 @@ class ContextModel:
                 what = "the option library it was built from" if key == "library" else key
                 raise STORE_KIND.fail(path, f"does not match this run: {what} is {meta.get(key)!r} in the file but "
                                             f"{want!r} in the run")
-        keys = header.tensors.get("keys")
-        n, g = (keys.shape[0] if keys is not None and len(keys.shape) == 1 else 0), library.n_goals
-        shapes = {"keys": ((n,), torch.long), "finished": ((n, g), torch.bool), "failed": ((n, g), torch.bool),
-                  "skipped": ((n, g), torch.bool), "cell": ((n, g), torch.long), "end": ((n, g, 4), torch.float64)}
-        tensors = store.read_tensors(header, STORE_KIND, shapes, finite=("end",))
+        n = header.stored_as("keys")[1][0] if "keys" in header.tensors and len(header.stored_as("keys")[1]) == 1 else 0
+        g = library.n_goals
+        shapes = {"keys": ((n,), torch.long), "code": ((n, g), torch.uint8), "cell": ((n, g), _cell_dtype(g)),
+                  "next_key": ((n, g), torch.int32), "next_offset": ((n, g, 2), torch.float32)}
+        tensors = store.read_tensors(header, STORE_KIND, shapes, finite=("next_offset",))
+        if bool((tensors["code"] > SKIPPED).any()):
+            raise STORE_KIND.fail(path, "is corrupted: tensor code holds an unknown outcome code")
         model = cls(context, library, settings)
         model.outcomes.append(tensors["keys"], {c: tensors[c] for c in cls.COLUMNS})
         try:
@@ -278,6 +317,160 @@ class ContextModel:
         return model, stats if isinstance(stats, dict) else {}
 
 
+NEXT_KINDS = ("S", "L", "R")
+
+
+def _outside_next(end: torch.Tensor, turn: bool) -> torch.Tensor:
+    """``(N, 3)``: for cars that crossed tile 0's exit edge onto ``end`` (world frame of a context's track, which is
+    tile 0's option frame), whether that point lies outside a next straight, left turn or right turn, as
+    ``sim.track_step`` decides it (the margin of the next tile at the point, in its mirrored frame for a right
+    turn)."""
+    ex, ey = exit_frame(end[:, 0], end[:, 1], turn)
+    return torch.stack([~(tile_margin(ex, ey, False) > 0), ~(tile_margin(ex, ey, True) > 0),
+                        ~(tile_margin(ex, -ey, True) > 0)], 1)
+
+
+def _run_recording(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor,
+                   limit: torch.Tensor, turn: bool, record: bool):
+    """``options.run_options`` on a one- or two-tile context track, and, with ``record``, ``(N, 3)``: whether the run
+    ever crossed the exit edge onto a point outside a next straight, left or right turn, either finally or in the
+    look-ahead a stopped car makes before speeding up straight on (``sim.TrackSim.crash_ahead``). On a finish context
+    (one tile) every crossing finishes; a run with no such crossing drives the same on every context of its tile."""
+    if not record:
+        return run_options(executor, state, tile, goal, limit), None
+    n = state.shape[0]
+    illegal = torch.zeros(n, 3, dtype=torch.bool)
+    finished = torch.zeros(n, dtype=torch.bool)
+    steps = torch.zeros(n, dtype=torch.long)
+    state, tile = state.clone(), tile.clone()
+    idx = (limit > 0).nonzero().flatten()
+    active = limit > 0
+    sim = executor.sim
+    for _ in range(int(limit.max()) if n else 0):  # a loop over time, batched over the cars still running
+        if len(idx) == 0:
+            break
+        s, k = state.index_select(0, idx), tile.index_select(0, idx)
+        stopped = (s[:, 3] < SPEED_STEP / 2).nonzero().flatten()
+        if len(stopped):  # the look-ahead of stopped cars: does speeding up straight on cross the exit edge?
+            probe = sim.step(s.index_select(0, stopped), k.index_select(0, stopped),
+                             torch.full((len(stopped),), STRAIGHT_ON, dtype=torch.long))
+            crossed = probe.finished.nonzero().flatten()
+            if len(crossed):
+                illegal[idx[stopped[crossed]]] |= _outside_next(probe.state[crossed], turn)
+        out = sim.step(s, k, executor.act(s, k, goal.index_select(0, idx)))
+        state[idx], tile[idx] = out.state, out.tile
+        steps[idx] += 1
+        finished[idx] = out.finished
+        done = out.advanced | out.finished
+        active[idx] = ~done
+        keep = ~done & (steps[idx] < limit[idx])
+        idx = idx[keep]
+    crossed = finished.nonzero().flatten()
+    if len(crossed):
+        illegal[crossed] |= _outside_next(state[crossed], turn)
+    return OptionRun(state, tile, finished, active, steps), illegal
+
+
+def build_tables(library: OptionLibrary, settings: ModelSettings, contexts, local: torch.Tensor | None = None,
+                 key: torch.Tensor | None = None) -> dict[str, tuple[ContextModel, dict]]:
+    """Build the outcome tables of ``contexts`` over their entry bands (or the given snapped states and keys).
+
+    The contexts of one tile type share one run of every option from every entry: the run on the type's finish
+    context (``SF``, ``LF``), where every crossing of the exit edge ends the option. On the context ``XN`` (next
+    tile ``N``) a run goes exactly the same way unless it crosses onto a point outside tile ``N``, finally or in a
+    stopped car's look-ahead (``_run_recording``): those runs alone are simulated again on ``XN``'s own track. The
+    other runs went on into tile ``N`` where the finish run finished: their end states give ``N``'s entry states.
+    A single context of a type is simulated directly.
+
+    Returns ``{context: (table, stats)}``; the stats hold each table's CPU and wall seconds (the shared run is
+    counted with the finish context) and the runs simulated again.
+    """
+    out = {}
+    for kind in ("S", "L"):
+        wanted = [c for c in contexts if c[0] == kind]
+        if not wanted:
+            continue
+        base = ContextModel(kind + "F", library, settings)
+        band_local, band_key = entry_band(base.grid, settings.snap_cells) if local is None else (local, key)
+        n, g = len(band_key), library.n_goals
+        if len(wanted) == 1:
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            model = ContextModel(wanted[0], library, settings)
+            model.add(band_local, band_key)
+            out[wanted[0]] = (model, {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
+                                      "entries": n})
+            continue
+        cpu0, wall0 = time.process_time(), time.perf_counter()
+        step = max(1, _CARS_PER_BATCH // g)
+        columns, ends, illegal = [], [], []
+        for i in range(0, n, step):  # a loop over batches of entry states, each batched over all options
+            m = len(band_key[i:i + step])
+            cols, end, ill = base.simulate_pairs(band_local[i:i + step].repeat_interleave(g, 0),
+                                                 torch.arange(g).repeat(m), record=True)
+            columns.append(cols)
+            ends.append(end)
+            illegal.append(ill)
+        columns = {name: torch.cat([c[name] for c in columns]) for name in base.COLUMNS}
+        end, illegal = torch.cat(ends), torch.cat(illegal)
+        shared = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
+        for context in wanted:
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            model = base if context == kind + "F" else ContextModel(context, library, settings)
+            cols = {name: value.clone() for name, value in columns.items()}
+            again = 0
+            if context[1] != "F":
+                cols["code"][cols["code"] == FINISHED] = GOING  # crossed onto tile N: went on
+                cols["next_key"], cols["next_offset"] = model._encode_next(cols["code"], end)
+                redo = illegal[:, NEXT_KINDS.index(context[1])].nonzero().flatten()
+                again = len(redo)
+                for i in range(0, len(redo), _CARS_PER_BATCH):
+                    part = redo[i:i + _CARS_PER_BATCH]
+                    fresh, _, _ = model.simulate_pairs(band_local[torch.div(part, g, rounding_mode="floor")],
+                                                       part % g)
+                    for name, value in fresh.items():
+                        cols[name][part] = value
+            model.outcomes.append(band_key, {name: v.view(n, g, *v.shape[1:]) for name, v in cols.items()})
+            stats = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, "entries": n,
+                     "simulated_again": again, "shared_run": kind + "F"}
+            if context == kind + "F":
+                stats["cpu_s"] += shared["cpu_s"]
+                stats["wall_s"] += shared["wall_s"]
+            out[context] = (model, stats)
+        if kind + "F" not in wanted:  # the shared run counts with the first context built from it
+            first = out[wanted[0]][1]
+            first["cpu_s"] += shared["cpu_s"]
+            first["wall_s"] += shared["wall_s"]
+    return out
+
+
+def encode_state(local: torch.Tensor, grid: UniformGrid) -> tuple[torch.Tensor, torch.Tensor]:
+    """Option-frame states ``(n, 4)`` -> their nearest grid node ``(n,)`` int32 and the offset of their position from
+    it, ``(n, 2)`` float32 rounded toward zero (so that the node stays the nearest; see ``decode_state``)."""
+    snapped, key = snap(local, grid)
+    offset64 = local[:, :2] - snapped[:, :2]
+    offset = offset64.float()
+    away = offset.double().abs() > offset64.abs()
+    offset = torch.where(away, torch.nextafter(offset, torch.zeros_like(offset)), offset)
+    return key.to(torch.int32), offset
+
+
+def decode_state(key: torch.Tensor, offset: torch.Tensor, grid: UniformGrid) -> torch.Tensor:
+    """``(n, 4)`` float64 states from ``encode_state``: node position plus offset, and the node's heading and speed as
+    the simulator writes them (``h * HEADING_STEP`` for lattice index ``h``, ``v / 10`` for speed index ``v``)."""
+    key = key.long()
+    sizes = grid.size
+    v = key % sizes[3]
+    h = torch.div(key, sizes[3], rounding_mode="floor") % sizes[2]
+    iy = torch.div(key, sizes[3] * sizes[2], rounding_mode="floor") % sizes[1]
+    ix = torch.div(key, sizes[3] * sizes[2] * sizes[1], rounding_mode="floor")
+    x = grid.low[0] + ix.double() * grid.spacing[0] + offset[:, 0].double()
+    y = grid.low[1] + iy.double() * grid.spacing[1] + offset[:, 1].double()
+    heading = wrap_index(torch.round((grid.low[2] + h.double() * grid.spacing[2]) / HEADING_STEP)) * HEADING_STEP
+    lattice = torch.round((grid.low[3] + v.double() * grid.spacing[3]) / SPEED_STEP)
+    speed = lattice / 10.0 if SPEED_STEP == 0.1 else lattice * SPEED_STEP
+    return torch.stack([x, y, heading, speed], 1)
+
+
 def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
     """Options that went on into the next tile: neither finished, failed nor skipped."""
     return ~out["finished"] & ~out["failed"] & ~out["skipped"]
@@ -285,10 +478,13 @@ def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
 
 def library_fingerprint(library: OptionLibrary | store.Header) -> str:
     """A digest of what defines a library *and* of this learned instance (its stats, which hold its learning times,
-    and its tensors' checksums), so that a model built from an earlier library of the same name is never used with
-    a re-learned one. From a library in memory or from a library file's header alone (no tensor is read)."""
+    and its tensors' content checksums), so that a model built from an earlier library of the same name is never
+    used with a re-learned one. From a library file's header alone (no tensor is read), or from a library in memory
+    (its ``fingerprint`` when it was read from or written to a file)."""
     if isinstance(library, store.Header):
-        meta, sums = library.metadata, library.checksums
+        meta, sums = library.metadata, store.content_checksums(library)
+    elif library.fingerprint is not None:
+        return library.fingerprint
     else:
         meta, sums = library_metadata(library), store.checksums(library_tensors(library), cached=True)
     try:
@@ -313,33 +509,31 @@ def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSetting
                  log=lambda msg: None) -> tuple[dict[str, ContextModel], dict]:
     """Load the tables of ``contexts`` from ``directory``, building (and saving) the missing ones.
 
-    Returns the tables and a summary: which contexts were built and loaded, and the CPU and wall seconds the
-    tables took to build (recorded in each file, so a loaded table still reports its cost).
+    Returns the tables and a summary: which contexts were built and loaded, the CPU and wall seconds the tables
+    took to build (recorded in each file, so a loaded table still reports its cost), and their bytes on disk.
     """
     directory = Path(directory)
     fingerprint = library_fingerprint(library)
     models, built, loaded = {}, [], []
-    cpu, wall = 0.0, 0.0
+    cpu, wall, size = 0.0, 0.0, 0
+    missing = [c for c in contexts if not (directory / f"{c}.safetensors").exists()]
+    fresh = build_tables(library, settings, missing) if missing else {}
     for context in contexts:
         path = directory / f"{context}.safetensors"
-        if path.exists():
+        if context in fresh:
+            models[context], stats = fresh[context]
+            models[context].save(path, fingerprint, stats)
+            built.append(context)
+            log(f"option model {context}: {stats['entries']} entry states x {library.n_goals} options in "
+                f"{stats['cpu_s']:.1f} s CPU, saved to {path}")
+        else:
             models[context], stats = ContextModel.load(path, context, library, fingerprint, settings)
             loaded.append(context)
-        else:
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            model = ContextModel(context, library, settings)
-            local, key = entry_band(model.grid, settings.snap_cells)
-            model.add(local, key)
-            stats = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
-                     "entries": len(key)}
-            model.save(path, fingerprint, stats)
-            models[context] = model
-            built.append(context)
-            log(f"option model {context}: {len(key)} entry states x {library.n_goals} options in "
-                f"{stats['cpu_s']:.1f} s CPU, saved to {path}")
         cpu += float(stats.get("cpu_s", 0.0))
         wall += float(stats.get("wall_s", 0.0))
-    return models, {"dir": str(directory), "built": built, "loaded": loaded, "cpu_s": cpu, "wall_s": wall}
+        size += path.stat().st_size
+    return models, {"dir": str(directory), "built": built, "loaded": loaded, "cpu_s": cpu, "wall_s": wall,
+                    "bytes": size}
 
 
 def first_of_each(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -353,6 +547,9 @@ def first_of_each(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 __all__ = [
     "CONTEXTS",
     "ContextModel",
+    "build_tables",
+    "decode_state",
+    "encode_state",
     "ModelSettings",
     "OptionModelError",
     "entry_band",

@@ -1,28 +1,203 @@
 """Relativised region options: one option set per tile type (straight, left turn), batched over goals.
 
 A right turn reuses the left-turn set through the mirror homomorphism (``frames``). Executing option ``g``
-on a track: map the car into its tile's option frame, act greedily on the interpolated ``q[g]`` (never
-standing still), recode the action back (``i -> 2 - i`` in a right turn).
+on a track: map the car into its tile's option frame, act greedily on the interpolated action costs of ``g``
+(never standing still), recode the action back (``i -> 2 - i`` in a right turn).
+
+**What an option set holds.** A node's action costs are ``Q(n, a) = min(1 + U[row(n, a)], cap)``: the values ``U``
+of its 9 successor states (``learners.value_iteration``), so value iteration's options store ``U`` (``G`` values a
+node) instead of ``Q`` (``9 G``), and greedy execution reads the 9 successor values of each of a car's 4 corners:
+the same numbers, bit for bit, that the action costs held. Only the nodes a legal state can interpolate from are
+kept (a turn's live nodes). A learner that gives action costs only (Q-learning) keeps them (``ActionPolicy``).
+
+**Airports** (``partition.Airports``): within ``band`` metres of the exit edge a fine option acts on its own
+successor values, kept only for the nodes there; farther out it acts on those of its coarse option. A car counts
+as near when all 4 of its corners are. The true costs ``v_true`` are the fine options' own, everywhere: the abstract
+MDP reads them where the options start.
+
+Tables are ``Table`` objects: loaded (read, checked and decompressed by ``ta_torch.store``) the first time they are
+used, so a run holds only what it reads.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import NamedTuple
 
 import torch
 
-from ta_torch.domain import GridSpacing, OptionDomain
+from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.grid import UniformGrid, interpolate
-from ta_torch.learners.base import Logger, greedy, no_log
-from ta_torch.partition import Partition, PseudoReward
-from ta_torch.sim import TrackSim
+from ta_torch.grid import UniformGrid
+from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, no_log
+from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
+from ta_torch.partition import Airports, Partition, PseudoReward
+from ta_torch.sim import N_ACTIONS, TrackSim
 from ta_torch.track import exit_frame
 
 TILE_KINDS = ("S", "L")  # the two option sets; "R" tiles use "L" mirrored
+CAP = DEFAULT_CAP
+
+
+class Table:
+    """Values at some nodes of a grid: ``(R, *F)`` float32 rows, a row per stored node, loaded on first use.
+
+    Attributes:
+        nodes: ``(R,)`` long, the grid node of each row (ascending).
+        shape: ``(R, *F)`` of the values.
+    """
+
+    def __init__(self, nodes: torch.Tensor, values: torch.Tensor | Callable[[torch.Tensor], None],
+                 features: tuple[int, ...]):
+        """``values``: the ``(R, *F)`` tensor, or a function that fills a given ``(R, *F)`` float32 tensor (a file's)."""
+        self.nodes = nodes
+        self.shape = (len(nodes), *features)
+        self._values = values if isinstance(values, torch.Tensor) else None
+        self._load = None if isinstance(values, torch.Tensor) else values
+        self._padded: torch.Tensor | None = None
+
+    @property
+    def loaded(self) -> bool:
+        return self._padded is not None or self._values is not None
+
+    @property
+    def values(self) -> torch.Tensor:
+        """``(R, *F)``."""
+        return self.padded[:-1]
+
+    @property
+    def padded(self) -> torch.Tensor:
+        """``(R + 1, *F)``: the values and a last row of ``CAP``, which nodes the table does not hold read."""
+        if self._padded is None:
+            out = torch.empty(self.shape[0] + 1, *self.shape[1:])
+            if self._values is not None:
+                out[:-1] = self._values
+            else:
+                self._load(out[:-1])
+            out[-1] = CAP
+            self._padded, self._values, self._load = out, None, None
+        return self._padded
+
+    def row_of(self, n_nodes: int) -> torch.Tensor:
+        """``(n_nodes,)`` long: every node's row, ``R`` (the cap row) for nodes the table does not hold."""
+        out = torch.full((n_nodes,), self.shape[0], dtype=torch.long)
+        out[self.nodes] = torch.arange(self.shape[0])
+        return out
+
+
+class _SuccessorTable:
+    """Greedy action costs from successor values ``U (R, G)``.
+
+    Built once per table: the costs of the successor states themselves, ``min(1 + U, cap)`` (what an action reaching
+    them costs, the numbers the action costs held), and per node and action the flat index of its successor's row
+    in them (``row * G``; the cap row for actions a stopped car may not take and nodes the table does not hold).
+    """
+
+    def __init__(self, grid: UniformGrid, table: Table):
+        values = table.padded
+        self.g = values.shape[1]
+        self.costs_of = values.add(1.0).clamp_(max=CAP)  # (R + 1, G): the cap row stays CAP
+        rows = table.row_of(grid.n_nodes + 1)
+        succ = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
+        held = torch.zeros(grid.n_nodes, dtype=torch.bool)
+        held[table.nodes] = True
+        succ[~held] = grid.n_nodes  # nodes not held: cap costs
+        self.action_index = rows[succ] * self.g  # (M, 9) long
+
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        """``(N, 9)`` interpolated action costs of cars with corners ``(N, C)`` following goals ``goal (N,)``."""
+        n, c = corners.index.shape
+        index = self.action_index.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
+        q = self.costs_of.view(-1).index_select(0, index.add_(goal.view(n, 1, 1)).view(-1)).view(n, c, N_ACTIONS)
+        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+
+
+class SuccessorPolicy:
+    """Options acting on successor values (value iteration's flat library)."""
+
+    form = "successor"
+
+    def __init__(self, grid: UniformGrid, succ: Table):
+        self.grid, self.succ = grid, succ
+        self._tables: _SuccessorTable | None = None
+
+    def tables(self) -> dict[str, Table]:
+        return {"succ": self.succ}
+
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        if self._tables is None:
+            self._tables = _SuccessorTable(self.grid, self.succ)
+        return self._tables.costs(corners, goal)
+
+
+class AirportsPolicy:
+    """Fine options near the exit, their coarse options farther out (see the module docstring).
+
+    Attributes:
+        fine: ``(R_band, G)`` successor values of the fine options at the nodes within the band.
+        coarse: ``(R, G_c)`` successor values of the coarse options.
+        parent: ``(G,)`` long, the coarse option each fine option follows far from the exit.
+    """
+
+    form = "airports"
+
+    def __init__(self, grid: UniformGrid, fine: Table, coarse: Table, parent: torch.Tensor):
+        self.grid, self.fine, self.coarse, self.parent = grid, fine, coarse, parent
+        self._near = torch.zeros(grid.n_nodes, dtype=torch.bool)
+        self._near[fine.nodes] = True
+        self._tables: tuple[_SuccessorTable, _SuccessorTable] | None = None
+
+    def tables(self) -> dict[str, Table]:
+        return {"fine": self.fine, "coarse": self.coarse}
+
+    def near(self, corners) -> torch.Tensor:
+        """``(N,)``: the cars whose corners all lie within the band."""
+        return self._near[corners.index].all(1)
+
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        if self._tables is None:
+            self._tables = (_SuccessorTable(self.grid, self.fine), _SuccessorTable(self.grid, self.coarse))
+        fine, coarse = self._tables
+        near = self.near(corners)
+        n_near = int(near.sum())
+        if n_near == len(goal):
+            return fine.costs(corners, goal)
+        if n_near == 0:
+            return coarse.costs(corners, self.parent.index_select(0, goal))
+        out = torch.empty(len(goal), N_ACTIONS)
+        for flag, table, goals in ((True, fine, goal), (False, coarse, self.parent.index_select(0, goal))):
+            idx = (near == flag).nonzero().flatten()
+            part = type(corners)(corners.index.index_select(0, idx), corners.weight.index_select(0, idx))
+            out[idx] = table.costs(part, goals.index_select(0, idx))
+        return out
+
+
+class ActionPolicy:
+    """Options acting on stored action costs ``q (R, G, A)`` (learners that give no successor values)."""
+
+    form = "action"
+
+    def __init__(self, grid: UniformGrid, q: Table):
+        self.grid, self.q = grid, q
+        self._rows: torch.Tensor | None = None
+
+    def tables(self) -> dict[str, Table]:
+        return {"q": self.q}
+
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        if self._rows is None:
+            self._rows = self.q.row_of(self.grid.n_nodes)
+        n, c = corners.index.shape
+        values = self.q.padded
+        g = values.shape[1]
+        rows = self._rows.index_select(0, corners.index.reshape(-1)).view(n, c)
+        q = values.view(-1, N_ACTIONS).index_select(0, (rows * g + goal.view(n, 1)).view(-1)).view(n, c, N_ACTIONS)
+        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+
+
+Policy = SuccessorPolicy | AirportsPolicy | ActionPolicy
 
 
 @dataclass
@@ -31,39 +206,57 @@ class OptionSet:
 
     Attributes:
         kind: "S" or "L".
-        q: ``(G, M, A)`` float32 action costs (with pseudo-cost) at the nodes of ``grid``.
-        v_true: ``(G, M)`` float32 true cost (expected steps to terminate) of each option's greedy policy.
         grid: the tile type's value grid.
+        policy: what greedy execution reads (``SuccessorPolicy``, ``AirportsPolicy`` or ``ActionPolicy``).
+        v_true: ``(R, G)`` true cost (expected steps to terminate) of each option's greedy policy at the stored nodes.
     """
 
     kind: str
-    q: torch.Tensor
-    v_true: torch.Tensor
     grid: UniformGrid
+    policy: Policy
+    v_true: Table
+    _true_rows: torch.Tensor | None = field(default=None, repr=False)
 
-    @cached_property
-    def v_true_by_node(self) -> torch.Tensor:
-        """``(M, G)``: ``v_true`` with each node's G values contiguous, for gathering every goal at few states."""
-        return self.v_true.t().contiguous()
+    @classmethod
+    def from_q(cls, kind: str, q: torch.Tensor, v_true: torch.Tensor, grid: UniformGrid) -> OptionSet:
+        """An option set of action costs ``q (G, M, A)`` and true costs ``v_true (G, M)`` at every node."""
+        nodes = torch.arange(grid.n_nodes)
+        return cls(kind, grid, ActionPolicy(grid, Table(nodes, q.permute(1, 0, 2), q.shape[::2])),
+                   Table(nodes, v_true.t(), (v_true.shape[0],)))
+
+    @property
+    def n_goals(self) -> int:
+        return self.v_true.shape[1]
+
+    def tables(self) -> dict[str, Table]:
+        """Every table of the set by name (``v_true`` and the policy's)."""
+        return {**self.policy.tables(), "v_true": self.v_true}
 
     def greedy_actions(self, local: torch.Tensor, goal: torch.Tensor,
                        crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
         """Option-frame actions ``(N,)`` of cars at option-frame states ``(N, 4)`` following options ``goal (N,)``:
-        greedy on the interpolated ``q[goal]``, never staying stopped (``learners.base.greedy``)."""
-        return greedy(interpolate(self.q, self.grid.locate(local), goal), local[:, 3], crash_ahead)
+        greedy on the interpolated action costs, never staying stopped (``learners.base.greedy``)."""
+        return greedy(self.policy.costs(self.grid.locate(local), goal), local[:, 3], crash_ahead)
 
     def true_costs_all_goals(self, local: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` every option's true cost at option-frame states ``(N, 4)``: one ``(C, G)`` gather and a
-        batched ``(1, C) @ (C, G)`` product per state (the same values as ``interpolate`` on ``v_true``)."""
+        batched ``(1, C) @ (C, G)`` product per state (the same values as ``grid.interpolate`` on ``v_true``)."""
+        if self._true_rows is None:
+            self._true_rows = self.v_true.row_of(self.grid.n_nodes)
         corners = self.grid.locate(local)
         n, c = corners.index.shape
-        rows = self.v_true_by_node.index_select(0, corners.index.reshape(-1)).view(n, c, -1)
+        rows = self.v_true.padded.index_select(0, self._true_rows.index_select(0, corners.index.reshape(-1)))
+        rows = rows.view(n, c, -1)
         return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, -1)
 
 
 @dataclass
 class OptionLibrary:
-    """Both option sets and what defines them (checked against every run that loads them)."""
+    """Both option sets and what defines them (checked against every run that loads them).
+
+    ``fingerprint``: set when the library was read from or written to a file (``option_model.library_fingerprint``
+    then needs no tensor).
+    """
 
     spacing: GridSpacing
     partition: Partition
@@ -71,16 +264,76 @@ class OptionLibrary:
     learner: dict
     sets: dict[str, OptionSet]
     stats: dict = field(default_factory=dict)
+    fingerprint: str | None = None
 
     @property
     def n_goals(self) -> int:
         return self.partition.n_cells
 
 
+def band_positions(grid: UniformGrid, is_turn: bool, band: float) -> torch.Tensor:
+    """``(M,)`` bool: the nodes at positions within ``band`` metres of the exit edge, measured along the tile (x for a
+    straight; for a turn the arc at the middle radius, 1.5 m, from the node's angle to the exit)."""
+    nodes = grid.node_coords()
+    along = progress(nodes, is_turn)
+    to_exit = 1.0 - along if not is_turn else (torch.pi / 2 - along) * 1.5
+    return to_exit <= band + 1e-9
+
+
+def coarse_actions(grid: UniformGrid, succ: torch.Tensor, live: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
+    """``(M, G_c)`` uint8: the greedy action of each coarse option at every node, the way execution picks it at a node
+    (``learners.base.greedy`` on its action costs, never staying stopped)."""
+    m, g = succ.shape
+    rows = successor_rows(torch.arange(m), grid.size[2], grid.size[3], banned=m)
+    ext = torch.cat([succ, torch.full((1, g), BANNED)])
+    speed = grid.node_coords()[:, 3]
+    out = torch.zeros(m, g, dtype=torch.uint8)
+    for start in range(0, m, chunk):  # a loop over chunks of nodes (memory), batched within
+        r = rows[start:start + chunk]
+        q = ext.index_select(0, r.reshape(-1)).add_(1.0).clamp_(max=CAP).view(len(r), N_ACTIONS, g).permute(0, 2, 1)
+        out[start:start + chunk] = greedy(q.reshape(-1, N_ACTIONS), speed[start:start + chunk].repeat_interleave(g)
+                                          ).view(len(r), g).to(torch.uint8)
+    return out
+
+
+def _learn_airports(domain: OptionDomain, partition: Airports, pseudo: PseudoReward, learner, log, checkpoint):
+    """An airports option set (see the module docstring): the coarse options by value iteration over the whole
+    tile, then the fine options over the band, following their coarse options beyond it (their values there are
+    those of the coarse option's actions, so the fine options' values and true costs are those of the policy they
+    run)."""
+    from ta_torch.learners.value_iteration import value_iteration
+
+    if not hasattr(learner, "chunk_nodes"):
+        from ta_torch.errors import ConfigError
+
+        raise ConfigError("partition: the airports hierarchy is learned by value iteration; use "
+                          "low_level=value_iteration")
+    grid, turn = domain.grid, domain.is_turn
+    warm = goal_free_values(domain, learner.max_sweeps, learner.tol, learner.chunk_nodes)
+    coarse_domain = OptionDomain(turn, domain.spacing, partition.coarse(), pseudo)
+    coarse = value_iteration(coarse_domain, learner.max_sweeps, learner.tol, learner.chunk_nodes, true_values=True,
+                             log=lambda tag, v, s: log(f"coarse/{tag}", v, s), checkpoint=checkpoint.child("coarse"),
+                             warm=warm)
+    near = band_positions(grid, turn, partition.band)
+    hs = grid.size[2] * grid.size[3]
+    far_positions = ~near.view(-1, hs)[:, 0]
+    action = coarse_actions(grid, coarse.successor, domain.live)[:, partition.parents()]
+    fine = value_iteration(domain, learner.max_sweeps, learner.tol, learner.chunk_nodes, true_values=True, log=log,
+                           checkpoint=checkpoint.child("fine"), fixed=FixedActions(far_positions, action), warm=warm)
+    live = domain.live
+    band_nodes = live[near[live]]
+    policy = AirportsPolicy(grid, Table(band_nodes, fine.successor[band_nodes], (domain.n_goals,)),
+                            Table(live, coarse.successor[live], (coarse_domain.n_goals,)), partition.parents())
+    stats = {"coarse": coarse.stats, **fine.stats, "band_nodes": len(band_nodes)}
+    return policy, fine.v_true, stats
+
+
 def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner,
                   log: Logger = no_log, checkpoint=None) -> OptionLibrary:
     """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``).
 
+    Value iteration's sets keep successor values (``SuccessorPolicy``), other learners' their action costs
+    (``ActionPolicy``); an ``Airports`` partition gives an airports set (``AirportsPolicy``), by value iteration.
     ``checkpoint`` (a ``checkpoint.Checkpoint``): each option set checkpoints beside it and a killed run resumes.
     """
     from ta_torch.checkpoint import Checkpoint
@@ -90,10 +343,22 @@ def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoRewa
     for kind in TILE_KINDS:
         domain = OptionDomain(kind == "L", spacing, partition, pseudo)
         cpu0, wall0 = time.process_time(), time.perf_counter()
-        result = learner.learn(domain, true_values=True, log=lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s),
-                               checkpoint=checkpoint.child(kind))
-        stats[kind] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, **result.stats}
-        sets[kind] = OptionSet(kind, result.q, result.v_true, domain.grid)
+        kind_log = lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s)  # noqa: E731
+        if isinstance(partition, Airports):
+            policy, v_true, learned = _learn_airports(domain, partition, pseudo, learner, kind_log,
+                                                      checkpoint.child(kind))
+        else:
+            result = learner.learn(domain, true_values=True, log=kind_log, checkpoint=checkpoint.child(kind))
+            v_true, learned = result.v_true, result.stats
+            live = domain.live
+            if result.successor is not None:
+                policy = SuccessorPolicy(domain.grid, Table(live, result.successor[live], (domain.n_goals,)))
+            else:
+                policy = ActionPolicy(domain.grid, Table(live, result.q[:, live].permute(1, 0, 2),
+                                                         (domain.n_goals, N_ACTIONS)))
+        true = Table(domain.live, v_true[:, domain.live].t(), (domain.n_goals,))
+        stats[kind] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, **learned}
+        sets[kind] = OptionSet(kind, domain.grid, policy, true)
     stats["cpu_s"] = sum(stats[k]["cpu_s"] for k in TILE_KINDS)
     stats["wall_s"] = sum(stats[k]["wall_s"] for k in TILE_KINDS)
     return OptionLibrary(spacing, partition, pseudo, learner.describe(), sets, stats)
@@ -201,3 +466,7 @@ def run_options(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tenso
         keep = ~done & (steps[idx] < limit[idx])
         idx = idx[keep]
     return OptionRun(state, tile, finished, active, steps)
+
+
+__all__ = ["ActionPolicy", "AirportsPolicy", "OptionExecutor", "OptionLibrary", "OptionSet", "SuccessorPolicy",
+           "Table", "TILE_KINDS", "band_positions", "learn_library", "live_nodes", "run_options"]

@@ -7,6 +7,9 @@ velocity ``v`` in ``(0, 0.4]``. Cells are numbered ``(bu * n_h + bh) * n_v + bv`
 Cells are always computed in the option frame of the tile being left; for a right turn that frame is
 mirrored, which is the SPEC's mirroring of the ``u`` and ``h`` blocks. (With an even ``n_h`` a block
 boundary falls on ``h = 0``, a lattice heading; computing in the option frame keeps that case exact.)
+
+``Airports`` is the same goal grid learned as an airports hierarchy (Moore and Baird 1999): the options of a coarser
+grid drive far from the exit, each fine option only the last ``band`` metres (``options.learn_library``).
 """
 
 from __future__ import annotations
@@ -78,6 +81,59 @@ class Partition:
         """``(n_cells, n_cells)`` L1 distance between cells in blocks."""
         b = self.blocks(torch.arange(self.n_cells))
         return (b[:, None, :] - b[None, :, :]).abs().sum(-1).to(torch.float32)
+
+    def exit_states(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A fine sample of the termination set: ``(u, h, v)`` over 100 offsets and every lattice heading and speed
+        a terminating car can have (for comparing the cells of two partitions)."""
+        n_speeds = round(MAX_SPEED / SPEED_STEP)
+        u = (torch.arange(100, dtype=torch.float64) + 0.5) / 100 - 0.5
+        h = torch.arange(-8, 9, dtype=torch.float64) * HEADING_STEP
+        v = torch.arange(1, n_speeds + 1, dtype=torch.float64) * SPEED_STEP
+        uu, hh, vv = torch.meshgrid(u, h, v, indexing="ij")
+        return uu.reshape(-1), hh.reshape(-1), vv.reshape(-1)
+
+
+@dataclass(frozen=True)
+class Airports(Partition):
+    """The ``n_u x n_h x n_v`` goal grid as an airports hierarchy (Moore and Baird 1999).
+
+    Far from the exit, every fine option drives like the coarse option (a goal set of the ``coarse_n_u x coarse_n_h x
+    coarse_n_v`` grid) that holds most of its goal set; within ``band`` metres of the exit edge (measured along the
+    tile: x for a straight, the arc at the turn's middle radius for a turn) it drives by its own values, learned
+    only there. The abstract MDP sees the fine options, with their true costs.
+    """
+
+    coarse_n_u: int = 3
+    coarse_n_h: int = 3
+    coarse_n_v: int = 2
+    band: float = 0.5
+
+    def __post_init__(self):
+        super().__post_init__()
+        coarse = self.coarse()  # checks the coarse counts (their keys named as partition.coarse_*)
+        if coarse.n_cells >= self.n_cells:
+            raise PartitionError(f"partition.coarse_n_u x coarse_n_h x coarse_n_v = {coarse.name} must have fewer goal "
+                                 f"sets than the fine grid {Partition.name.fget(self)}")
+        if not isinstance(self.band, (int, float)) or isinstance(self.band, bool) or not 0 < self.band < 10:
+            raise PartitionError(f"partition.band must be a distance in metres in (0, 10); got {self.band!r}")
+
+    def coarse(self) -> Partition:
+        try:
+            return Partition(self.coarse_n_u, self.coarse_n_h, self.coarse_n_v)
+        except PartitionError as err:
+            raise PartitionError(str(err).replace("partition.n_", "partition.coarse_n_")) from None
+
+    @property
+    def name(self) -> str:
+        return f"{self.n_u}x{self.n_h}x{self.n_v}-airports-{self.coarse().name}-{self.band:g}m"
+
+    def parents(self) -> torch.Tensor:
+        """``(n_cells,)``: the coarse goal set that holds most of each fine goal set's exit states (ties: the first)."""
+        u, h, v = self.exit_states()
+        fine, coarse = self.cell(u, h, v), self.coarse().cell(u, h, v)
+        counts = torch.zeros(self.n_cells, self.coarse().n_cells).index_put_((fine, coarse), torch.ones(len(u)),
+                                                                            accumulate=True)
+        return counts.argmax(1)
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,15 @@ what to do, a file that is truncated or not safetensors, of another kind, format
 ta_torch metadata, missing a tensor or holding one of another shape or dtype (when the caller says what it
 expects), holding NaN or infinite values (where the caller asks for finite ones), or whose tensor bytes do not
 match their checksum. A refused file is never overwritten or removed. The header alone (metadata, tensor
-shapes) is read without reading any tensor: ``read_header``.
+shapes) is read without reading any tensor: ``read_header``; a ``Reader`` then reads single tensors when they are
+first needed (``read_tensors`` reads them all).
+
+**Compressed tensors.** ``write(..., compress=names)`` stores those tensors losslessly compressed: the tensor's
+bytes split into byte planes (every element's first byte, then every second byte, ...), each plane a zlib stream
+(or raw where zlib would not shrink it), all in one ``uint8`` tensor. The ``encodings`` metadata records, per such
+tensor, the codec, its dtype and shape, each plane's length and the checksum of its decoded bytes (its *content*
+checksum, which ``content_checksums`` gives for every tensor). The ``checksums`` are those of the bytes stored, so
+a damaged file is refused before anything is decoded.
 
 ``python -m ta_torch.store list|prune`` lists the stored files and removes those that can never be used again.
 """
@@ -22,17 +30,20 @@ import argparse
 import hashlib
 import json
 import math
+import os
 import sys
 import time
 import weakref
+import zlib
 from collections.abc import Iterable
-from dataclasses import dataclass
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 
 from ta_torch import sim
 from ta_torch.errors import UserError
@@ -48,6 +59,11 @@ DTYPE_CODES = {torch.bool: "BOOL", torch.uint8: "U8", torch.int8: "I8", torch.in
                torch.bfloat16: "BF16", torch.int32: "I32", torch.float32: "F32", torch.int64: "I64",
                torch.float64: "F64"}
 _CODE_NAMES = {code: str(dtype).removeprefix("torch.") for dtype, code in DTYPE_CODES.items()}
+_CODE_DTYPES = {code: dtype for dtype, code in DTYPE_CODES.items()}
+ENCODINGS = "encodings"  # metadata key of the compressed tensors (see the module docstring)
+CODEC = "zlib-planes"
+ZLIB_LEVEL = 1  # zlib's fastest level: most of the gain, at some 25 MB/s a thread
+READ_BYTES = 1 << 23  # bytes read at once
 
 
 class StoreError(UserError, ValueError):
@@ -106,6 +122,42 @@ class Header:
     tensors: dict[str, TensorEntry]
     checksums: dict[str, str] | None
     size: int
+    data_start: int = 0  # where the tensors' bytes begin in the file
+    digest: str = ""  # sha256 of the header's bytes (a ``Reader`` checks the file still holds them)
+    encodings: dict[str, Encoding] = field(default_factory=dict)
+
+    def stored_as(self, name: str) -> tuple[str, tuple[int, ...]]:
+        """``(dtype code, shape)`` of tensor ``name`` as it reads (decoded, for a compressed one)."""
+        enc = self.encodings.get(name)
+        if enc is not None:
+            return enc.dtype, enc.shape
+        entry = self.tensors[name]
+        return entry.dtype, entry.shape
+
+    def nbytes(self, name: str) -> int:
+        """Bytes tensor ``name`` takes on disk."""
+        entry = self.tensors[name]
+        return entry.end - entry.start
+
+
+@dataclass(frozen=True)
+class Encoding:
+    """How a compressed tensor is stored (see the module docstring).
+
+    Attributes:
+        dtype, shape: the decoded tensor's dtype code (``"F32"``) and shape.
+        planes: per byte plane, ``(stored length, compressed)``.
+        content: sha256 of the decoded tensor's bytes.
+    """
+
+    dtype: str
+    shape: tuple[int, ...]
+    planes: tuple[tuple[int, bool], ...]
+    content: str
+
+    def to_json(self) -> dict:
+        return {"codec": CODEC, "dtype": self.dtype, "shape": list(self.shape),
+                "planes": [[n, z] for n, z in self.planes], "content": self.content}
 
 
 class Problem(NamedTuple):
@@ -143,14 +195,77 @@ def tensor_checksum(t: torch.Tensor, cached: bool = False) -> str:
 
 
 def checksums(tensors: dict[str, torch.Tensor], cached: bool = False) -> dict[str, str]:
+    """The content checksum of every tensor (what ``content_checksums`` reads back from a file)."""
     return {name: tensor_checksum(t, cached) for name, t in sorted(tensors.items())}
+
+
+def content_checksums(header: Header) -> dict[str, str]:
+    """The checksum of every tensor's decoded bytes, from the header alone (``checksums`` of the tensors read)."""
+    sums = dict(header.checksums or {})
+    for name, enc in header.encodings.items():
+        sums[name] = enc.content
+    return dict(sorted(sums.items()))
+
+
+# -- compression ---------------------------------------------------------------------------------------------------
+
+
+def _planes(t: torch.Tensor) -> torch.Tensor:
+    """``(B, n)`` uint8: a tensor's little-endian bytes, plane by plane."""
+    flat = t.detach().cpu().contiguous().reshape(-1)
+    return flat.view(torch.uint8).view(flat.numel(), flat.element_size()).t().contiguous()
+
+
+def _compress_plane(plane: torch.Tensor) -> tuple[bytes, bool]:
+    raw = plane.numpy().tobytes()
+    packed = zlib.compress(raw, ZLIB_LEVEL)
+    return (packed, True) if len(packed) < len(raw) else (raw, False)
+
+
+def encode(tensors: dict[str, torch.Tensor]) -> dict[str, tuple[torch.Tensor, Encoding]]:
+    """Compress tensors (see the module docstring): ``{name: (uint8 blob, Encoding)}``. Planes are compressed on
+    ``torch.get_num_threads()`` threads (zlib releases the GIL)."""
+    jobs = [(name, p, plane) for name, t in tensors.items() for p, plane in enumerate(_planes(t))]
+    with ThreadPoolExecutor(max_workers=max(1, torch.get_num_threads())) as pool:
+        packed = list(pool.map(lambda job: _compress_plane(job[2]), jobs))
+    out = {}
+    for name, t in tensors.items():
+        parts = [pk for (n, _, _), pk in zip(jobs, packed) if n == name]
+        blob = b"".join(data for data, _ in parts)
+        enc = Encoding(DTYPE_CODES[t.dtype], tuple(t.shape), tuple((len(d), z) for d, z in parts),
+                       tensor_checksum(t))
+        out[name] = (torch.frombuffer(bytearray(blob), dtype=torch.uint8) if blob else torch.zeros(0, dtype=torch.uint8),
+                     enc)
+    return out
+
+
+def _decode(blob: memoryview, enc: Encoding, out: torch.Tensor | None = None) -> torch.Tensor:
+    """The tensor a compressed blob holds (planes decompressed one at a time, straight into place, into ``out`` if
+    given)."""
+    if out is None:
+        out = torch.empty(enc.shape, dtype=_CODE_DTYPES[enc.dtype])
+    n = out.numel()
+    width = len(enc.planes)
+    target = out.view(-1).view(torch.uint8).view(n, width) if n else None
+    at = 0
+    for p, (length, compressed) in enumerate(enc.planes):
+        data = blob[at:at + length]
+        at += length
+        plane = zlib.decompress(data) if compressed else bytes(data)
+        if len(plane) != n:
+            raise zlib.error(f"plane {p} holds {len(plane)} bytes, not {n}")
+        if n:
+            target[:, p] = torch.frombuffer(bytearray(plane), dtype=torch.uint8)
+    return out
 
 
 # -- writing -------------------------------------------------------------------------------------------------------
 
 
-def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
-    """Write ``tensors`` and the string ``metadata`` atomically, adding the store's keys (``STORE_KEYS``)."""
+def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: dict[str, str],
+          compress: Iterable[str] = ()) -> None:
+    """Write ``tensors`` and the string ``metadata`` atomically, adding the store's keys (``STORE_KEYS``); the
+    tensors named in ``compress`` are stored compressed (see the module docstring)."""
     for key, value in metadata.items():
         if not isinstance(value, str):
             raise TypeError(f"store.write: metadata {key!r} must be a string, got {type(value).__name__}")
@@ -158,10 +273,20 @@ def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: di
     for key, value in own.items():
         if key in metadata and metadata[key] != value:
             raise ValueError(f"store.write: metadata {key!r} is {metadata[key]!r}, but the store writes {value!r}")
-    if "checksums" in metadata:
-        raise ValueError("store.write: metadata 'checksums' is the store's own; leave it out")
-    meta = {**metadata, **own, "checksums": json.dumps(checksums(tensors), sort_keys=True)}
-    contiguous = {name: t.contiguous() for name, t in tensors.items()}
+    for key in ("checksums", ENCODINGS):
+        if key in metadata:
+            raise ValueError(f"store.write: metadata {key!r} is the store's own; leave it out")
+    compress = sorted(set(compress))
+    for name in compress:
+        if name not in tensors:
+            raise ValueError(f"store.write: cannot compress {name!r}, which is not among the tensors")
+    encoded = encode({name: tensors[name] for name in compress})
+    stored = {name: encoded[name][0] if name in encoded else t for name, t in tensors.items()}
+    meta = {**metadata, **own, "checksums": json.dumps(checksums(stored), sort_keys=True)}
+    if encoded:
+        meta[ENCODINGS] = json.dumps({name: enc.to_json() for name, (_, enc) in sorted(encoded.items())},
+                                     sort_keys=True)
+    contiguous = {name: t.contiguous() for name, t in stored.items()}
     atomic_write(Path(path), lambda tmp: save_file(contiguous, str(tmp), metadata=meta))
 
 
@@ -180,7 +305,8 @@ def parse_header(path: Path, kind: Kind) -> Header:
             n = int.from_bytes(head, "little")
             if n <= 0 or n > MAX_HEADER or n > size - 8:
                 raise kind.fail(path, f"is truncated or not a safetensors file (header length {n})")
-            raw = json.loads(f.read(n))
+            head_bytes = f.read(n)
+            raw = json.loads(head_bytes)
     except OSError as err:
         raise kind.fail(path, f"cannot be read ({err})") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -203,7 +329,35 @@ def parse_header(path: Path, kind: Kind) -> Header:
         sums = None
     if not (isinstance(sums, dict) and all(isinstance(v, str) for v in sums.values())):
         sums = None
-    return Header(path, meta, tensors, sums, size)
+    encodings = _encodings(path, kind, meta, tensors)
+    return Header(path, meta, tensors, sums, size, 8 + n, hashlib.sha256(head_bytes).hexdigest(), encodings)
+
+
+def _encodings(path: Path, kind: Kind, meta: dict, tensors: dict[str, TensorEntry]) -> dict[str, Encoding]:
+    if ENCODINGS not in meta:
+        return {}
+    bad = kind.fail(path, "is corrupted: its encodings metadata does not describe its compressed tensors")
+    try:
+        raw = json.loads(meta[ENCODINGS])
+    except json.JSONDecodeError:
+        raise bad from None
+    if not isinstance(raw, dict):
+        raise bad
+    out = {}
+    for name, e in raw.items():
+        entry = tensors.get(name)
+        try:
+            ok = (entry is not None and entry.dtype == "U8" and e["codec"] == CODEC and e["dtype"] in ITEM_BYTES
+                  and isinstance(e["content"], str) and all(isinstance(i, int) and i >= 0 for i in e["shape"])
+                  and len(e["planes"]) == ITEM_BYTES[e["dtype"]]
+                  and all(isinstance(n, int) and n >= 0 and isinstance(z, bool) for n, z in e["planes"])
+                  and sum(n for n, _ in e["planes"]) == entry.end - entry.start)
+        except (KeyError, TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise kind.fail(path, f"is corrupted: its encodings metadata does not describe tensor {name}")
+        out[name] = Encoding(e["dtype"], tuple(e["shape"]), tuple((n, z) for n, z in e["planes"]), e["content"])
+    return out
 
 
 def _entry(path: Path, kind: Kind, name: str, value) -> TensorEntry:
@@ -284,36 +438,110 @@ def read_header(path: Path, kind: Kind) -> Header:
     return header
 
 
+class Reader:
+    """Reads single tensors of a file whose header ``read_header`` gave, each when it is first asked for: its bytes
+    checked against their checksum, then decoded (a compressed tensor) and checked for NaN where asked.
+
+    It holds the file open, so the tensors it reads are the header's even if the file is replaced meanwhile (an
+    atomic rewrite makes a new file); it refuses a file that no longer holds the header it was opened for.
+    """
+
+    def __init__(self, header: Header, kind: Kind):
+        self.header, self.kind = header, kind
+        try:
+            self._fd = os.open(header.path, os.O_RDONLY)
+        except OSError as err:
+            raise kind.fail(header.path, f"cannot be read ({err})") from None
+        self.bytes_read: dict[str, int] = {}  # per tensor: bytes read from the file (what the tests watch)
+        head = self._pread(0, header.data_start)
+        if (len(head) != header.data_start
+                or hashlib.sha256(head[8:]).hexdigest() != header.digest or os.fstat(self._fd).st_size != header.size):
+            self.close()
+            raise kind.fail(header.path, "changed while it was being read (did another process rewrite it?)")
+
+    def close(self) -> None:
+        if getattr(self, "_fd", None) is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __del__(self):
+        self.close()
+
+    def _pread(self, offset: int, length: int, into: memoryview | None = None) -> memoryview:
+        buf = memoryview(bytearray(length)) if into is None else into
+        done = 0
+        while done < length:
+            got = os.preadv(self._fd, [buf[done:]], offset + done)
+            if got <= 0:
+                break
+            done += got
+        return buf[:done]
+
+    def check(self, expected: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> None:
+        """Refuse the file unless it holds tensors of these shapes and dtypes (decoded ones for compressed tensors);
+        reads nothing."""
+        path = self.header.path
+        for name, (shape, dtype) in expected.items():
+            want = _describe(DTYPE_CODES[dtype], tuple(shape))
+            if name not in self.header.tensors:
+                raise self.kind.fail(path, f"does not hold what this run expects: tensor {name} should be {want}, "
+                                           "got nothing (the file lacks it)")
+            code, got = self.header.stored_as(name)
+            if got != tuple(shape) or code != DTYPE_CODES[dtype]:
+                raise self.kind.fail(path, f"does not hold what this run expects: tensor {name} should be {want}, "
+                                           f"got {_describe(code, got)}")
+
+    def tensor(self, name: str, finite: bool = False, out: torch.Tensor | None = None) -> torch.Tensor:
+        """Tensor ``name``, read, checked and decoded now (into ``out``, a tensor of its shape and dtype, if given)."""
+        header, path = self.header, self.header.path
+        if self._fd is None:
+            raise self.kind.fail(path, "was closed before all its tensors were read")
+        entry = header.tensors[name]
+        length = entry.end - entry.start
+        enc = header.encodings.get(name)
+        code, shape = header.stored_as(name)
+        if out is not None and (tuple(out.shape) != shape or DTYPE_CODES.get(out.dtype) != code
+                                or not out.is_contiguous()):
+            raise ValueError(f"store.Reader.tensor: out must be a contiguous {_describe(code, shape)} tensor")
+        if enc is None:
+            if out is None:
+                out = torch.empty(entry.shape, dtype=_CODE_DTYPES.get(entry.dtype, torch.uint8))
+            view = memoryview(out.view(-1).view(torch.uint8).numpy()) if out.numel() else memoryview(bytearray())
+            data = self._pread(header.data_start + entry.start, length, view)
+        else:
+            data = self._pread(header.data_start + entry.start, length)
+        self.bytes_read[name] = self.bytes_read.get(name, 0) + len(data)
+        if len(data) != length:
+            raise self.kind.fail(path, f"is truncated or corrupted: tensor {name} is cut short")
+        if hashlib.sha256(data).hexdigest() != header.checksums[name]:
+            raise self.kind.fail(path, f"is corrupted: tensor {name} does not match its checksum (its bytes changed "
+                                       "after it was written)")
+        if enc is not None:
+            try:
+                out = _decode(data, enc, out)
+            except zlib.error as err:
+                raise self.kind.fail(path, f"is corrupted: tensor {name} does not decompress ({err})") from None
+        if finite and out.is_floating_point() and not bool(torch.isfinite(out).all()):
+            raise self.kind.fail(path, f"is unusable: tensor {name} holds NaN or infinite values")
+        return out
+
+
 def read_tensors(header: Header, kind: Kind, expected: dict[str, tuple[tuple[int, ...], torch.dtype]] | None = None,
-                 finite: Iterable[str] = ()) -> dict[str, torch.Tensor]:
-    """The tensors of a file whose header ``read_header`` gave, checked.
+                 finite: Iterable[str] = (), names: Iterable[str] | None = None) -> dict[str, torch.Tensor]:
+    """The tensors of a file whose header ``read_header`` gave, checked (all of them, or ``names``).
 
     Args:
         expected: name -> (shape, dtype) of tensors the file must hold (checked on the header, before reading).
         finite: names of floating-point tensors that must hold no NaN or infinite value.
+        names: the tensors to read (default: every one).
     """
-    path = header.path
-    for name, (shape, dtype) in (expected or {}).items():
-        entry = header.tensors.get(name)
-        want = _describe(DTYPE_CODES[dtype], tuple(shape))
-        if entry is None or entry.shape != tuple(shape) or entry.dtype != DTYPE_CODES[dtype]:
-            got = "nothing (the file lacks it)" if entry is None else _describe(entry.dtype, entry.shape)
-            raise kind.fail(path, f"does not hold what this run expects: tensor {name} should be {want}, got {got}")
+    reader = Reader(header, kind)
     try:
-        tensors = load_file(str(path))
-    except (SafetensorError, OSError, RuntimeError) as err:
-        raise kind.fail(path, f"is truncated or corrupted: {err}") from None
-    if set(tensors) != set(header.tensors):
-        raise kind.fail(path, "changed while it was being read (did another process rewrite it?)")
-    for name in sorted(tensors):
-        if tensor_checksum(tensors[name]) != header.checksums[name]:
-            raise kind.fail(path, f"is corrupted: tensor {name} does not match its checksum (its bytes changed "
-                                  "after it was written)")
-    for name in finite:
-        t = tensors[name]
-        if t.is_floating_point() and not bool(torch.isfinite(t).all()):
-            raise kind.fail(path, f"is unusable: tensor {name} holds NaN or infinite values")
-    return tensors
+        reader.check(expected or {})
+        finite = set(finite)
+        return {name: reader.tensor(name, name in finite) for name in sorted(header.tensors if names is None else names)}
+    finally:
+        reader.close()
 
 
 def read(path: Path, kind: Kind, expected: dict[str, tuple[tuple[int, ...], torch.dtype]] | None = None,

@@ -6,21 +6,29 @@ import functools
 
 import torch
 
-from ta_torch.domain import GridSpacing
+from ta_torch.domain import GridSpacing, live_nodes
 from ta_torch.learners import ValueIteration
-from ta_torch.options import OptionLibrary, OptionSet, learn_library
+from ta_torch.options import OptionLibrary, OptionSet, SuccessorPolicy, Table, learn_library
 from ta_torch.partition import Partition, PseudoReward
 
 
-def random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
-    """Random ``q`` and ``v_true`` on a coarse grid (0.25 m): shapes and plumbing, no learning."""
-    spacing = GridSpacing(dx=0.25, dy=0.25)
-    g = torch.Generator().manual_seed(seed)
+def random_sets(spacing: GridSpacing, partition: Partition, gen: torch.Generator, scale: float = 1.0) -> dict:
+    """Option sets of random successor values and true costs at the live nodes (value iteration's form)."""
     sets = {}
     for kind in ("S", "L"):
         grid = spacing.tile_grid(kind == "L")
-        q = torch.rand(partition.n_cells, grid.n_nodes, 9, generator=g)
-        sets[kind] = OptionSet(kind, q, torch.rand(partition.n_cells, grid.n_nodes, generator=g), grid)
+        live = live_nodes(grid, kind == "L")
+        g = partition.n_cells
+        succ = Table(live, torch.rand(len(live), g, generator=gen) * scale, (g,))
+        true = Table(live, torch.rand(len(live), g, generator=gen) * scale, (g,))
+        sets[kind] = OptionSet(kind, grid, SuccessorPolicy(grid, succ), true)
+    return sets
+
+
+def random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
+    """Random successor values and true costs on a coarse grid (0.25 m): shapes and plumbing, no learning."""
+    spacing = GridSpacing(dx=0.25, dy=0.25)
+    sets = random_sets(spacing, partition, torch.Generator().manual_seed(seed))
     return OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
 
 

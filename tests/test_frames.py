@@ -116,7 +116,7 @@ def test_a_stopped_car_never_speeds_up_straight_into_a_wall():
     assert greedy(torch.zeros(2, 9), state[:, 3], sim.crash_ahead(state, tile)).tolist() == [2, STRAIGHT_ON]
     library = random_library(Partition(1, 1, 1))
     for opts in library.sets.values():
-        opts.q.zero_()  # every action ties
+        opts.policy.succ.values.zero_()  # every successor value equal: every action ties
     executor = OptionExecutor(library, TrackFrames(track))
     assert executor.act(state, tile, torch.zeros(2, dtype=torch.long)).tolist() == [2, STRAIGHT_ON]
     domain = TrackDomain(track, library.spacing)

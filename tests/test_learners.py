@@ -121,3 +121,45 @@ def test_qlearning_curriculum_learns_a_longer_track_that_replays():
 def test_qlearning_curriculum_keys_are_validated(key, value, message):
     with pytest.raises(ValueError, match=message):
         QLearning(**{key: value})
+
+
+# --- value iteration through successor values: the same numbers as one sparse row per node and action ----------
+
+
+@pytest.mark.parametrize("case", ["straight", "turn", "track"])
+def test_value_iteration_equals_the_format_2_reference_bit_for_bit(case):
+    """One sparse row per node (its successor state) and the minimum taken in two steps of three give exactly the
+    action costs and true costs of one row per node and action and ``torch.min`` over the 9 (``reference_vi``):
+    on a straight and a turn with several goals, and on a track with a right turn (mirrored frame) whose stopped
+    cars off the track are capped."""
+    from reference_vi import value_iteration as reference
+
+    from ta_torch.learners.value_iteration import value_iteration
+
+    if case == "track":
+        domain, true_values = TrackDomain(make_track("SSLSR", closed=False), GridSpacing(dx=0.1, dy=0.1)), False
+    else:
+        domain = OptionDomain(case == "turn", COARSE, Partition(3, 2, 2), PseudoReward())
+        true_values = True
+    new, old = value_iteration(domain, true_values=true_values), reference(domain, true_values=true_values)
+    assert new.stats["sweeps"] == old.stats["sweeps"] and new.stats["capped_nodes"] == old.stats["capped_nodes"]
+    if case == "track":
+        assert old.stats["capped_nodes"] > 0
+    assert torch.equal(new.q, old.q)
+    if true_values:
+        assert torch.equal(new.v_true, old.v_true)
+
+
+def test_successor_values_give_the_action_costs():
+    """``q[g, n, a] = min(1 + U[row(n, a), g], cap)``: the successor table holds what the action costs held."""
+    from ta_torch.learners.value_iteration import BANNED, successor_rows
+
+    domain = OptionDomain(True, COARSE, Partition(2, 1, 1), PseudoReward())
+    result = ValueIteration().learn(domain, true_values=True)
+    size = domain.grid.size
+    rows = successor_rows(torch.arange(domain.n_nodes), size[2], size[3], banned=domain.n_nodes)
+    u = torch.cat([result.successor, torch.full((1, domain.n_goals), BANNED)])
+    q = (u[rows] + 1.0).clamp(max=DEFAULT_CAP).permute(2, 0, 1)
+    live = domain.live
+    assert torch.equal(q[:, live], result.q[:, live])
+    assert bool((result.q[:, stall_mask(torch.zeros(1))[0].nonzero().flatten()] >= 0).all())

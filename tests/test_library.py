@@ -1,9 +1,10 @@
 """Option library files (``ta_torch.library``) and atomic writes (``ta_torch.io``).
 
-A library is built by hand (random float32 tensors of the right shapes on a coarse grid, no learning), saved
-and loaded back. Every file a run must not use is refused with a ``LibraryError`` whose message says why:
-truncated, corrupted, not a library, written for another format, partition, grid, dynamics, pseudo-reward or
-learner, tensors of the wrong shape or not finite, and pickles, which are never unpickled. Interrupted writes
+A library is built by hand (random float32 successor values and true costs of the right shapes on a coarse grid, no
+learning), saved and loaded back, bit for bit. Every file a run must not use is refused with a ``LibraryError``
+whose message says why: truncated, corrupted, not a library, written for another format, partition, grid,
+dynamics, pseudo-reward or learner, tensors of the wrong shape or not finite, node lists that are not the grid's,
+and pickles, which are never unpickled. Loading reads a value table only when it is first used. Interrupted writes
 leave the previous file intact and no temporary file behind.
 """
 
@@ -25,8 +26,11 @@ import ta_torch.library
 import ta_torch.store
 from ta_torch.domain import GridSpacing
 from ta_torch.io import atomic_write, atomic_write_text
+from libraries import random_sets
+
+from ta_torch.domain import live_nodes
 from ta_torch.library import KEYS, LibraryError, library_name, load_library, read_metadata, save_library
-from ta_torch.options import OptionLibrary, OptionSet
+from ta_torch.options import OptionLibrary
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import DYNAMICS_VERSION
 
@@ -37,19 +41,25 @@ LEARNER = {"name": "value_iteration", "max_sweeps": 3, "tol": 0.001, "chunk_node
 
 
 def make_library(partition: Partition = PARTITION, spacing: GridSpacing = SPACING, seed: int = 0) -> OptionLibrary:
-    """A library of random option values: ``q (G, M, 9)``, ``v_true (G, M)`` for the straight and the turn."""
-    gen = torch.Generator().manual_seed(seed)
-    sets = {}
-    for kind in ("S", "L"):
-        grid = spacing.tile_grid(kind == "L")
-        g, m = partition.n_cells, grid.n_nodes
-        sets[kind] = OptionSet(kind, torch.rand(g, m, 9, generator=gen) * 50, torch.rand(g, m, generator=gen) * 50,
-                               grid)
+    """A library of random option values: successor values and true costs ``(R, G)`` at the live nodes of the
+    straight and the turn."""
+    sets = random_sets(spacing, partition, torch.Generator().manual_seed(seed), scale=50.0)
     return OptionLibrary(spacing, partition, PSEUDO, dict(LEARNER), sets, {"cpu_s": 1.5, "S": {"sweeps": 3}})
 
 
-def load(path, spacing=SPACING, partition=PARTITION, pseudo=PSEUDO, learner=LEARNER) -> OptionLibrary:
-    return load_library(path, spacing, partition, pseudo, learner)
+def load(path, spacing=SPACING, partition=PARTITION, pseudo=PSEUDO, learner=LEARNER, lazy=False) -> OptionLibrary:
+    """Load a library; by default every table is read and checked at once (runs read each when first used)."""
+    return load_library(path, spacing, partition, pseudo, learner, lazy=lazy)
+
+
+def rows(kind: str, spacing: GridSpacing = SPACING) -> int:
+    return len(live_nodes(spacing.tile_grid(kind == "L"), kind == "L"))
+
+
+def table(lib: OptionLibrary, name: str) -> torch.Tensor:
+    """The values of tensor ``name`` (``S.succ``, ``L.v_true``) of a library."""
+    kind, field = name.split(".")
+    return lib.sets[kind].tables()[field].values
 
 
 @pytest.fixture
@@ -63,21 +73,27 @@ def saved(tmp_path) -> tuple[OptionLibrary, Path]:
 def rewrite(path: Path, tensors: dict | None = None, **metadata) -> None:
     """Re-save a library file with some tensors and metadata entries replaced (``None`` deletes an entry).
 
-    The checksums are those of the new tensors (a file a faulty writer made, not one damaged on disk: that is
-    ``tests/test_store.py``'s byte flip), unless ``checksums`` is given."""
+    A replaced tensor is compressed the way the store writes it. The checksums are those of the new tensors (a file
+    a faulty writer made, not one damaged on disk: that is ``tests/test_store.py``'s byte flip), unless
+    ``checksums`` is given."""
     with safe_open(str(path), "pt") as f:
         meta = dict(f.metadata())
         old = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (a safe_open handle is not a dict)
+    encodings = json.loads(meta.get("encodings", "{}"))
     for key, value in metadata.items():
         if value is None:
             meta.pop(key)
         else:
             meta[key] = value
     for key, value in (tensors or {}).items():
+        encodings.pop(key, None)
         if value is None:
             old.pop(key)
         else:
-            old[key] = value
+            blob, enc = ta_torch.store.encode({key: value})[key]
+            old[key], encodings[key] = blob, enc.to_json()
+    if "encodings" in meta:
+        meta["encodings"] = json.dumps(encodings, sort_keys=True)
     if "checksums" not in metadata:
         meta["checksums"] = json.dumps(ta_torch.store.checksums(old), sort_keys=True)
     safetensors.torch.save_file(old, str(path), metadata=meta)
@@ -100,12 +116,46 @@ def test_round_trip(tmp_path, partition):
     assert back.stats == lib.stats
     for kind in ("S", "L"):
         a, b = lib.sets[kind], back.sets[kind]
-        m = SPACING.tile_grid(kind == "L").n_nodes
-        assert b.q.shape == (partition.n_cells, m, 9) and b.v_true.shape == (partition.n_cells, m)
-        assert b.q.dtype == b.v_true.dtype == torch.float32
-        assert torch.equal(a.q, b.q) and torch.equal(a.v_true, b.v_true)
-        assert b.grid == a.grid and b.kind == kind
+        for name in ("succ", "v_true"):
+            got, want = b.tables()[name], a.tables()[name]
+            assert got.shape == (rows(kind), partition.n_cells) and got.values.dtype == torch.float32
+            assert torch.equal(got.values, want.values) and torch.equal(got.nodes, want.nodes)  # lossless
+        assert b.grid == a.grid and b.kind == kind and type(b.policy) is type(a.policy)
+    assert back.fingerprint == lib.fingerprint  # saving sets it from the file written
     assert leftovers(tmp_path) == []
+
+
+def test_loading_reads_a_table_only_when_it_is_used(saved, monkeypatch):
+    """A lazily loaded library reads nothing but its node lists until a table is used, then that table alone."""
+    lib, path = saved
+    reads = []
+    real = ta_torch.store.Reader.tensor
+
+    def spy(self, name, *args, **kwargs):
+        reads.append(name)
+        return real(self, name, *args, **kwargs)
+
+    monkeypatch.setattr(ta_torch.store.Reader, "tensor", spy)
+    back = load(path, lazy=True)
+    assert sorted(reads) == ["L.nodes", "S.nodes"]
+    local = torch.tensor([[0.3, 0.1, 0.0, 0.2]], dtype=torch.float64)
+    assert torch.equal(back.sets["S"].true_costs_all_goals(local), lib.sets["S"].true_costs_all_goals(local))
+    assert sorted(reads) == ["L.nodes", "S.nodes", "S.v_true"]
+    back.sets["S"].greedy_actions(local, torch.zeros(1, dtype=torch.long))
+    assert sorted(reads) == ["L.nodes", "S.nodes", "S.succ", "S.v_true"]  # nothing of the turn's, each once
+    back.sets["S"].greedy_actions(local, torch.ones(1, dtype=torch.long))
+    assert len(reads) == 4
+
+
+def test_a_damaged_table_is_refused_when_it_is_first_used(saved):
+    _, path = saved
+    bad = table(make_library(), "L.succ").clone()
+    bad[3, 0] = float("nan")
+    rewrite(path, tensors={"L.succ": bad})
+    back = load(path, lazy=True)  # the header and node lists are fine
+    with pytest.raises(LibraryError, match=r"tensor L\.succ holds NaN or infinite values"):
+        back.sets["L"].greedy_actions(torch.tensor([[0.3, 0.1, 0.0, 0.2]], dtype=torch.float64),
+                                      torch.zeros(1, dtype=torch.long))
 
 
 def test_library_name_is_defined_by_the_metadata():
@@ -155,7 +205,7 @@ def test_corrupted_tensor_offsets_are_refused(saved):
     data = path.read_bytes()
     n = int.from_bytes(data[:8], "little")
     header = json.loads(data[8:8 + n])
-    header["S.q"]["data_offsets"][1] += 4
+    header["S.succ"]["data_offsets"][1] += 4
     raw = json.dumps(header).encode()
     raw += b" " * (-len(raw) % 8)
     path.write_bytes(len(raw).to_bytes(8, "little") + raw + data[8 + n:])
@@ -217,9 +267,9 @@ def test_other_run_settings_are_refused(saved, key, run):
 @pytest.mark.parametrize(
     ("key", "value", "match"),
     [
-        ("format_version", "3", (r"format_version is 3 in the file but 2 in the run; it was written by another "
+        ("format_version", "4", (r"format_version is 4 in the file but 3 in the run; it was written by another "
                                  r"version of ta_torch; re-learn it")),
-        ("format_version", "1", r"format_version is 1 in the file"),
+        ("format_version", "2", r"format_version is 2 in the file"),
         ("dynamics", "0123456789ab", (rf"dynamics is 0123456789ab in the file but {DYNAMICS_VERSION} in the run; "
                                       r"it was made with other simulator dynamics; re-learn it")),
         ("partition", json.dumps({"n_h": 1, "n_u": 5, "n_v": 1}), r"partition is .*\"n_u\": 5"),
@@ -227,7 +277,7 @@ def test_other_run_settings_are_refused(saved, key, run):
         ("pseudo_reward", "__mode__", r"pseudo_reward is .*\"mode\": \"constant\""),
         ("learner", json.dumps({"name": "qlearning"}), r"learner is .*qlearning.* in the file"),
     ],
-    ids=["format 3", "format 1", "dynamics", "partition", "spacing", "pseudo_reward", "learner"],
+    ids=["format 4", "format 2", "dynamics", "partition", "spacing", "pseudo_reward", "learner"],
 )
 def test_other_file_metadata_is_refused(saved, key, value, match):
     """The file's header says another format, dynamics or setting (rewritten in place, tensors untouched)."""
@@ -259,9 +309,7 @@ def test_missing_metadata_key_is_refused(saved, key):
 
 
 def _bad_tensor(name: str, kind_of_damage: str) -> torch.Tensor | None:
-    lib = make_library()
-    kind, field = name.split(".")
-    t = getattr(lib.sets[kind], field).clone()
+    t = table(make_library(), name).clone()
     if kind_of_damage == "shape":
         return t[..., :-1].contiguous()
     if kind_of_damage == "goals":
@@ -271,27 +319,44 @@ def _bad_tensor(name: str, kind_of_damage: str) -> torch.Tensor | None:
     return None  # missing
 
 
-@pytest.mark.parametrize("name", ["S.q", "S.v_true", "L.q", "L.v_true"])
+@pytest.mark.parametrize("name", ["S.succ", "S.v_true", "L.succ", "L.v_true"])
 @pytest.mark.parametrize("damage", ["shape", "goals", "dtype", "missing"])
 def test_wrong_tensor_is_refused(saved, name, damage):
     _, path = saved
     rewrite(path, tensors={name: _bad_tensor(name, damage)})
     g = PARTITION.n_cells
-    m = SPACING.tile_grid(name.startswith("L")).n_nodes
-    shape = rf"\({g}, {m}, 9\)" if name.endswith(".q") else rf"\({g}, {m}\)"
+    shape = rf"\({rows(name[0])}, {g}\)"
     with pytest.raises(LibraryError, match=rf"tensor {re.escape(name)} should be float32 {shape}, got "):
         load(path)
 
 
-@pytest.mark.parametrize("name", ["S.q", "L.v_true"])
+@pytest.mark.parametrize("name", ["S.succ", "L.v_true"])
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), -float("inf")], ids=["nan", "inf", "-inf"])
 def test_non_finite_values_are_refused(saved, name, value):
     lib, path = saved
-    kind, field = name.split(".")
-    t = getattr(lib.sets[kind], field).clone()
+    t = table(lib, name).clone()
     t.view(-1)[t.numel() // 3] = value
     rewrite(path, tensors={name: t})
     with pytest.raises(LibraryError, match=rf"tensor {re.escape(name)} holds NaN or infinite values"):
+        load(path)
+
+
+@pytest.mark.parametrize("damage", ["unsorted", "outside", "fewer"])
+def test_a_node_list_that_is_not_the_grids_live_nodes_is_refused(saved, damage):
+    lib, path = saved
+    nodes = lib.sets["L"].v_true.nodes.to(torch.int32).clone()
+    if damage == "unsorted":
+        nodes[[0, 1]] = nodes[[1, 0]]
+        match = r"tensor L\.nodes is not an ascending list of the grid's \d+ nodes"
+    elif damage == "outside":
+        nodes[-1] = SPACING.tile_grid(True).n_nodes
+        match = r"tensor L\.nodes is not an ascending list"
+    else:  # every table of the turn one row short: consistent, but not the grid's live nodes
+        rewrite(path, tensors={f"L.{name}": table(lib, f"L.{name}")[:-1].contiguous() for name in ("succ", "v_true")})
+        nodes = nodes[:-1].contiguous()
+        match = rf"tensor L\.nodes lists {rows('L') - 1} nodes, not the {rows('L')} live nodes of the grid"
+    rewrite(path, tensors={"L.nodes": nodes})
+    with pytest.raises(LibraryError, match=match):
         load(path)
 
 
@@ -321,7 +386,7 @@ def test_pickle_is_refused_and_never_unpickled(tmp_path, monkeypatch, saved, wri
     _, good = saved
     marker = tmp_path / "code-ran"
     path = good if name == "library" else tmp_path / name  # under the library's own .safetensors name too
-    payload = {"S.q": OpensAFile(str(marker)), "format_version": "1"}
+    payload = {"S.succ": OpensAFile(str(marker)), "format_version": "1"}
     if writer == "pickle":
         path.write_bytes(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
     else:
@@ -364,7 +429,7 @@ def test_interrupted_library_write_keeps_the_previous_file(saved, monkeypatch, e
         save_library(make_library(seed=1), path)
     assert written and Path(written[0]).parent == path.parent  # it did write a temporary file beside the target
     assert path.read_bytes() == before
-    assert torch.equal(load(path).sets["L"].q, lib.sets["L"].q)
+    assert torch.equal(table(load(path), "L.succ"), table(lib, "L.succ"))
     assert leftovers(path.parent) == []
 
 
@@ -384,7 +449,7 @@ def test_library_write_replaces_the_file(saved):
     _, path = saved
     new = make_library(seed=2)
     save_library(new, path)
-    assert torch.equal(load(path).sets["S"].v_true, new.sets["S"].v_true)
+    assert torch.equal(table(load(path), "S.v_true"), table(new, "S.v_true"))
     assert leftovers(path.parent) == []
 
 

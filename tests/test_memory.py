@@ -11,7 +11,7 @@ import pytest
 from ta_torch.abstract import AbstractQLearning
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.learners import QLearning, ValueIteration
-from ta_torch.memory import MemoryBudgetError, check_memory, flat_bytes, library_bytes
+from ta_torch.memory import MemoryBudgetError, check_memory, flat_bytes, library_bytes, stored_sets_bytes
 from ta_torch.partition import Partition
 from ta_torch.sim import N_ACTIONS
 from ta_torch.track import make_track, standard_track
@@ -41,7 +41,12 @@ def test_paper_setting_fits_in_24_gib(learner):
     need = check_memory(m4(), SPEC_GRID, PAPER, available=24 * GiB, learner=learner, abstract=AbstractQLearning())
     assert set(need) == {"flat", "library", "abstract"}
     assert need["flat"] < 1 * GiB
-    assert 1.4 * GiB < need["library"] < 4 * GiB  # the option sets alone: 100 goals x 381,960 nodes x 10 floats
+    # the option sets alone: 100 goals x 275,220 live nodes x 2 floats (successor values and true costs)
+    assert stored_sets_bytes(SPEC_GRID, PAPER) == 100 * (21 * 21 + 1088) * 180 * 2 * 4
+    if isinstance(learner, QLearning):  # 9 action costs a node, and the (G, M, A) table the learner returns
+        assert 2 * GiB < need["library"] < 4 * GiB
+    else:  # and value iteration's node values and working set
+        assert stored_sets_bytes(SPEC_GRID, PAPER) < need["library"] < 1 * GiB
     assert need["abstract"] < 0.1 * GiB
     if learner is None:
         assert need["library"] == library_bytes(SPEC_GRID, PAPER)
@@ -57,7 +62,7 @@ def test_estimates_are_returned_without_a_budget():
     [
         ("flat", {"track": "m4", "partition": None}, 0.1,
          r"a coarser grid \(grid\.dx, grid\.dy\) or a shorter track, or switch the stage off \(stages\.flat=false\)"),
-        ("library", {"track": None, "partition": PAPER}, 1.0,
+        ("library", {"track": None, "partition": PAPER}, 0.5,
          (r"fewer goal sets \(partition\.n_u, n_h, n_v\) or a coarser grid \(grid\.dx, grid\.dy\), "
           r"or switch the stage off \(stages\.hrl=false\)")),
         ("library", {"track": None, "partition": PAPER, "learner": ValueIteration(chunk_nodes=10**7)}, 8.0,
@@ -105,4 +110,4 @@ def test_the_dp_estimate_counts_its_onward_values_per_model_entry():
     assert onward(Partition(7, 7, 4), m4()) > 3 * onward(PAPER, m4())
     assert onward(PAPER, tiny()) < onward(PAPER, m4())
     with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*onward values"):
-        check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=5.5 * GiB, abstract=AbstractDP(), hrl_track=m4())
+        check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=4.5 * GiB, abstract=AbstractDP(), hrl_track=m4())

@@ -12,6 +12,9 @@ from libraries import small_library
 from ta_torch.abstract import AbstractDP
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import (
+    FAILED,
+    FINISHED,
+    SKIPPED,
     ContextModel,
     ModelSettings,
     OptionModelError,
@@ -113,7 +116,8 @@ def test_options_not_run_from_an_entry_are_stored_as_skipped():
     library = small_library()
     model = ContextModel("SS", library, ModelSettings(prune_margin=0.0))
     local, _ = entry_band(model.grid)
-    out = model.simulate(local[:200])
+    code = model.simulate(local[:200])["code"]
+    out = {"skipped": code == SKIPPED, "finished": code == FINISHED, "failed": code == FAILED}
     costs = model.executor.true_costs(model.frames.to_world(local[:200], torch.zeros(200, dtype=torch.long)),
                                       torch.zeros(200, dtype=torch.long))
     pruned = costs > costs.amin(1, keepdim=True)
@@ -121,6 +125,7 @@ def test_options_not_run_from_an_entry_are_stored_as_skipped():
     assert bool(out["skipped"][pruned].all()) and not bool(out["skipped"][~pruned].any())
     assert not bool(out["finished"][pruned].any() or out["failed"][pruned].any())
     assert not bool(going_on(out)[pruned].any())
+    assert bool((code[pruned] == SKIPPED).all())
 
 
 def test_snapped_states_lie_exactly_on_float64_nodes():
@@ -148,3 +153,27 @@ def test_all_goal_true_costs_equal_the_executors():
         tile = torch.full((500,), k, dtype=torch.long)
         expected = OptionExecutor(library, frames).true_costs(frames.to_world(local, tile), tile)
         assert torch.allclose(library.sets[kind].true_costs_all_goals(local), expected, atol=1e-4)
+
+
+def test_contexts_built_from_one_shared_run_equal_contexts_simulated_alone():
+    """``build_tables`` runs every option once per tile type (on its finish context) and simulates again only the runs
+    that cross onto a point outside the next tile: every context's table is exactly the one simulated on its own."""
+    from ta_torch.option_model import CONTEXTS, build_tables
+
+    library = small_library()
+    settings = ModelSettings()
+    tables = build_tables(library, settings, CONTEXTS)
+    assert sorted(tables) == sorted(CONTEXTS)
+    again = {c: stats["simulated_again"] for c, (_, stats) in tables.items()}
+    assert again["SF"] == again["LF"] == again["SS"] == 0 and again["SL"] > 0  # some miss the next turn's entry
+    runs = len(entry_band(library.sets["S"].grid)[1]) * library.n_goals
+    assert max(again.values()) < 0.05 * runs  # a few runs of a context simulated again, not the context
+    for context in CONTEXTS:
+        alone = ContextModel(context, library, settings)
+        local, key = entry_band(alone.grid)
+        alone.add(local, key)
+        shared = tables[context][0].outcomes
+        assert torch.equal(shared.keys, alone.outcomes.keys)
+        for name in ContextModel.COLUMNS:
+            assert torch.equal(shared.get(name, torch.arange(len(key))), alone.outcomes.get(name, torch.arange(len(key)))), (
+                context, name)

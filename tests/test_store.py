@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 import safetensors.torch
 import torch
-from test_library import LEARNER, PSEUDO, SPACING, make_library
+from test_library import LEARNER, PSEUDO, SPACING, make_library, table
 
 import ta_torch.sim
 from ta_torch import store
@@ -273,8 +273,8 @@ def test_a_legacy_file_of_a_kind_is_stale(tmp_path):
     lib = make_library(TINY)
     meta = {**defining_metadata(SPACING, TINY, PSEUDO, LEARNER), "format_version": "1"}
     meta["dynamics"] = json.dumps(ta_torch.sim.DYNAMICS, sort_keys=True)
-    safetensors.torch.save_file({"S.q": lib.sets["S"].q}, str(path), metadata=meta)
-    refused(path, r"^option library .* does not match this run: format_version is 1 in the file but 2 in the run; "
+    safetensors.torch.save_file({"S.q": table(lib, "S.succ")}, str(path), metadata=meta)
+    refused(path, r"^option library .* does not match this run: format_version is 1 in the file but 3 in the run; "
                   r"it was written by another version of ta_torch; re-learn it", kind=ta_torch.library.STORE_KIND,
             error=LibraryError)
 
@@ -282,18 +282,18 @@ def test_a_legacy_file_of_a_kind_is_stale(tmp_path):
 # --- a real library file ------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["L.q", "S.v_true"])
+@pytest.mark.parametrize("name", ["L.succ", "S.v_true"])
 def test_a_flipped_byte_in_a_real_library_is_refused_and_the_file_kept(tmp_path, name):
     lib = make_library(TINY)
     path = tmp_path / library_name(defining_metadata(SPACING, TINY, PSEUDO, LEARNER))
     save_library(lib, path)
-    flip_byte(path, name)
+    flip_byte(path, name)  # a byte of the compressed table
     damaged = path.read_bytes()
     header = read_header(path)  # still a well-formed library: only the checksum tells
-    assert header.tensors[name].shape == tuple(getattr(lib.sets[name[0]], name[2:]).shape)
+    assert header.stored_as(name) == ("F32", tuple(table(lib, name).shape))
     with pytest.raises(LibraryError, match=rf"^option library {re.escape(str(path))} is corrupted: tensor "
                                            rf"{re.escape(name)} does not match its checksum .*; re-learn it"):
-        load_library(path, SPACING, TINY, PSEUDO, LEARNER)
+        load_library(path, SPACING, TINY, PSEUDO, LEARNER, lazy=False)
     assert path.read_bytes() == damaged and sorted(p.name for p in tmp_path.iterdir()) == [path.name]
 
 
@@ -305,12 +305,15 @@ def test_the_header_alone_gives_the_library_fingerprint(tmp_path, monkeypatch):
     def no_tensors(*args, **kwargs):
         raise AssertionError("reading a header must not read tensors")
 
-    monkeypatch.setattr(store, "load_file", no_tensors)
+    monkeypatch.setattr(store.Reader, "tensor", no_tensors)
+    monkeypatch.setattr(store.Reader, "__init__", no_tensors)
     header = read_header(path)
     assert library_fingerprint(header) == library_fingerprint(lib)
     monkeypatch.undo()
     loaded = load_library(path, SPACING, TINY, PSEUDO, LEARNER)
     assert library_fingerprint(loaded) == library_fingerprint(lib)
+    lib.fingerprint = None  # from the tensors in memory: their content checksums are the file's
+    assert library_fingerprint(lib) == library_fingerprint(header)
     relearned = make_library(TINY, seed=1)
     relearned.stats = dict(lib.stats)  # the same stats: only the checksums tell the two apart
     assert library_fingerprint(relearned) != library_fingerprint(lib)
@@ -332,8 +335,8 @@ def test_a_damaged_option_model_is_refused_naming_its_tensor(tmp_path):
     _context_model(lib).save(path, "fp", {"cpu_s": 0.1})
     back, stats = ContextModel.load(path, "SF", lib, "fp", ModelSettings())
     assert len(back.outcomes) == 3 and stats == {"cpu_s": 0.1}
-    flip_byte(path, "end", at=3)
-    with pytest.raises(OptionModelError, match=rf"tensor end does not match its checksum .*; delete "
+    flip_byte(path, "next_offset", at=3)
+    with pytest.raises(OptionModelError, match=rf"tensor next_offset does not match its checksum .*; delete "
                                                rf"{re.escape(str(tmp_path))} to rebuild the option model"):
         ContextModel.load(path, "SF", lib, "fp", ModelSettings())
 
@@ -387,7 +390,7 @@ def libraries(tmp_path) -> dict[str, Path]:
     _context_model(current).save(paths["orphan model"] / "SF.safetensors", "fp", {})
     paths["old library"] = d / "options-1x1x1-old.safetensors"
     old_meta = {**defining_metadata(SPACING, TINY, PSEUDO, LEARNER), "format_version": "1", "dynamics": "{}"}
-    safetensors.torch.save_file({"S.q": current.sets["S"].q}, str(paths["old library"]), metadata=old_meta)
+    safetensors.torch.save_file({"S.q": table(current, "S.succ")}, str(paths["old library"]), metadata=old_meta)
     paths["foreign"] = d / "someone-else.safetensors"
     safetensors.torch.save_file({"x": torch.zeros(3)}, str(paths["foreign"]), metadata={"note": "not ours"})
     paths["old tmp"] = d / f".{lib_path.name}.abc123{store.TMP_SUFFIX}"

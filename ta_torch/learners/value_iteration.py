@@ -1,61 +1,299 @@
 """Synchronous fitted value iteration over the grid nodes, with the simulator as the model.
 
-Each node's 9 successors are simulated once; the landing points' corners and weights form a sparse
-matrix ``P`` (rows: node x action, columns: nodes + terminal nodes), so one sweep over a chunk of nodes is
-``Q = 1 + P @ V`` for all G goals at once, then ``V = min_a Q`` (stopped cars may not stand still).
+**Successor rows.** An action changes a car's heading and speed, then the car moves: the landing point of node
+``(p, h, v)`` (position ``p``, heading ``h``, speed ``v``) under action ``(i, j)`` is the landing point of the node
+``(p, h', v')`` moved one step with neither changed (action ``KEEP``), where ``h' = h + i - 1`` and
+``v' = clamp(v + j - 1)``. So one sparse row per node (its landing corners and weights, its terminal, or the node it
+crashes back onto) gives the value of every successor state, ``U = P @ V``, and every node's action costs are
+``Q(n, a) = 1 + U[row(n, a)]`` (``successor_rows``). That is 9 times fewer products than one row per node and action,
+and the same numbers: the rows of that larger matrix are these rows, repeated.
 
-Blocks come from the domain in dependency order (on a track, the last tile first: cars only move forward),
-and within a block chunks are swept in order with their new values used at once (Gauss-Seidel between
-chunks, synchronous within one). Beside the policy's own (pseudo-)costs the sweep carries the true cost of
-the greedy policy, ``V_true = 1 + P[a*] V_true`` with terminal cost 0 (SPEC section 4's second value).
+**The minimum over the 9 actions** is taken in two steps of three: over the speed change for every successor state
+(two tables: one for the straight-on heading, one for the turns, whose near-tie preferences differ), then over the
+heading change for every node. Every candidate is the same float32 number as in a minimum over all 9 actions
+(``(1 + U) - preference``), ties go to the first action in action order, and so the values are bit for bit those of
+``torch.min`` over the 9 action costs of each node.
+
+**Order.** Blocks come from the domain in dependency order (on a track, the last tile first: cars only move
+forward). Within a block, chunks of ``chunk_nodes`` nodes are swept from the exit backwards and their new values
+used at once (Gauss-Seidel between chunks, synchronous within one); a chunk is processed a few positions at a time so
+that its working set stays in the cache.
+
+Beside the policy's own (pseudo-)costs the sweep carries the true cost of the greedy policy,
+``V_true = 1 + P[a*] V_true`` with terminal cost 0 (SPEC section 4's second value).
+
+**Fixed actions.** ``fixed`` gives some positions an action per node and goal instead of the minimum (the airports
+library's far field follows its coarse options there, ``options.learn_library``): their values are the cost of that
+action, ``1 + U[row(n, a)]``, for the policy's costs and the true costs alike.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
+from dataclasses import dataclass
 
 import torch
 
 from ta_torch.checkpoint import Checkpoint
-from ta_torch.domain import ACTIONS, stall_mask
 from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log
 from ta_torch.sim import N_ACTIONS
 
-BANNED = 1.0e9  # the value of the column that excluded actions land on
+BANNED = 1.0e9  # the value of the row that excluded actions read
+KEEP = 4  # keep heading and speed: the action that moves a successor state
+GROUP_FLOATS = 1 << 15  # floats per (positions, headings, speeds, columns) slab processed at once (128 KiB)
+
+# The near-tie preference of action 3 i + j: the turns (i = 0, 2) share one set, straight on (i = 1) has its own.
+_SIDE = ACTION_PREFERENCE[0:3]
+_MID = ACTION_PREFERENCE[3:6]
+assert torch.equal(ACTION_PREFERENCE[6:9], _SIDE), "the preference must not depend on the turn's direction"
+_SIDE_F, _MID_F = _SIDE.tolist(), _MID.tolist()  # the same float32 numbers, as Python floats
 
 
-def _transition_matrix(domain, state, tile, banned_column: int) -> torch.Tensor:
-    """CSR ``(n * A, banned_column + 1)`` float32 of the landing weights of every node-action pair.
+def successor_rows(node: torch.Tensor, n_headings: int, n_speeds: int, banned: int = -1,
+                   mirror: torch.Tensor | None = None) -> torch.Tensor:
+    """``(n, 9)``: the successor-state row ``row(n, a)`` of each node and action, in the nodes' own numbering.
 
-    Excluded pairs (a stopped car that stays stopped) land on ``banned_column``, whose value no action
-    can beat, so a sweep needs no mask.
+    Nodes are numbered position-major with heading then speed innermost (``grid.UniformGrid``), so the successor
+    state of node ``(p, h, v)`` under action ``3 i + j`` is node ``(p, h + i - 1 (mod H), clamp(v + j - 1))``; in a
+    mirrored frame (``mirror (n,)`` True: a right turn's tile on a track) the heading changes the other way. The
+    actions a stopped car may not take (``domain.stall_mask``) read ``banned``.
     """
-    n = state.shape[0]
-    tr = domain.step(state.repeat_interleave(N_ACTIONS, 0), tile.repeat_interleave(N_ACTIONS, 0), ACTIONS.repeat(n))
-    index, weight = tr.corners.index.clone(), tr.corners.weight.float()
-    banned = stall_mask(state[:, 3]).reshape(-1)
-    index[banned] = banned_column
-    weight[banned] = torch.tensor([1.0] + [0.0] * (weight.shape[1] - 1))
-    c = index.shape[1]
-    crow = torch.arange(0, n * N_ACTIONS * c + 1, c, dtype=torch.int64)
-    with warnings.catch_warnings():  # "sparse CSR support is in beta": the CPU matmul used here is stable
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.sparse_csr_tensor(crow, index.reshape(-1), weight.reshape(-1),
-                                       size=(n * N_ACTIONS, banned_column + 1), check_invariants=False)
+    hs = n_headings * n_speeds
+    v = node % n_speeds
+    h = torch.div(node % hs, n_speeds, rounding_mode="floor")
+    base = node - node % hs
+    actions = torch.arange(N_ACTIONS)
+    di, dj = torch.div(actions, 3, rounding_mode="floor") - 1, actions % 3 - 1
+    di = di[None, :] if mirror is None else torch.where(mirror[:, None], -di[None, :], di[None, :])
+    h2 = torch.remainder(h[:, None] + di, n_headings)
+    v2 = (v[:, None] + dj[None, :]).clamp(0, n_speeds - 1)
+    rows = base[:, None] + h2 * n_speeds + v2
+    return torch.where((v[:, None] == 0) & (dj[None, :] <= 0), banned, rows)
 
 
-def _backup(p: torch.Tensor, values: torch.Tensor, n_goals: int, cap: float):
-    """One Bellman backup of a chunk: returns ``(q (n, A, G), v (n, W))``; W = G or 2G with true values."""
-    qq = (p @ values).add_(1.0).view(-1, N_ACTIONS, values.shape[1])
-    q = qq[..., :n_goals]
-    # the action greedy execution takes; min(dim) returns values and indices in one fast pass (argmin over
-    # a middle dimension is several times slower on CPU)
-    shifted, best = (q - ACTION_PREFERENCE[None, :, None]).min(1)  # (n, G)
-    v = shifted + ACTION_PREFERENCE[best]
-    if values.shape[1] > n_goals:
-        v = torch.cat([v, qq[..., n_goals:].gather(1, best[:, None]).squeeze(1)], 1)
-    return q, v.clamp_(max=cap)
+@dataclass(frozen=True)
+class Rows:
+    """Sparse successor rows in fixed-width form: row ``r`` reads ``index[r, c]`` with ``weight[r, c]``."""
+
+    index: torch.Tensor  # (n, C) long columns (nodes, then terminals)
+    weight: torch.Tensor  # (n, C) float32
+
+    def csr(self, ncols: int) -> torch.Tensor:
+        n, c = self.index.shape
+        crow = torch.arange(0, n * c + 1, c, dtype=torch.int64)
+        with warnings.catch_warnings():  # "sparse CSR support is in beta": the CPU matmul used here is stable
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.sparse_csr_tensor(crow, self.index.reshape(-1), self.weight.reshape(-1), size=(n, ncols),
+                                           check_invariants=False)
+
+    def take(self, rows: torch.Tensor) -> Rows:
+        return Rows(self.index.index_select(0, rows), self.weight.index_select(0, rows))
+
+
+def step_rows(domain, state: torch.Tensor, tile: torch.Tensor) -> Rows:
+    """The successor rows of states ``(n, 4)``: where each lands moved one step with ``KEEP``."""
+    tr = domain.step(state, tile, torch.full((state.shape[0],), KEEP, dtype=torch.long))
+    return Rows(tr.corners.index, tr.corners.weight.float())
+
+
+def grid_shape(domain) -> tuple[int, int]:
+    """``(headings, speeds)`` of a domain's grids (the innermost node dimensions)."""
+    size = domain.spacing.tile_grid(False).size
+    return size[2], size[3]
+
+
+def _first_min(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor):
+    """Elementwise minimum of three candidates and one-hot indicators ``(f0, f1, f2)`` (float 0 or 1) of the first
+    candidate that reaches it.
+
+    Float arithmetic only: comparisons and ``where`` on CPU run many times slower than ``minimum`` and products, and
+    ``sign(c - low)`` is 1 exactly where ``c`` is above the minimum, 0 where it reaches it.
+    """
+    low = torch.minimum(c0, c1)
+    torch.minimum(low, c2, out=low)
+    n0 = torch.sub(c0, low).sign_()
+    n1 = torch.sub(c1, low).sign_()
+    f2 = n0 * n1
+    return low, torch.rsub(n0, 1.0), n0.sub_(f2), f2
+
+
+def _select(f, x0, x1, x2, out: torch.Tensor | None = None) -> torch.Tensor:
+    """``x_k`` where ``f_k`` is 1 (exactly one is, the others 0): a sum of one value and exact zeros (tensors)."""
+    return torch.mul(f[0], x0, out=out).addcmul_(f[1], x1).addcmul_(f[2], x2)
+
+
+def _select_scalar(f, x1: float, x2: float) -> torch.Tensor:
+    """``_select`` of the numbers ``0, x1, x2`` or, with ``x1, x2`` shifted by one, of three numbers (see callers)."""
+    return torch.mul(f[1], x1).add_(f[2], alpha=x2)
+
+
+def _turns(x: torch.Tensor, mirrored: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """``x (P, H, ...)`` at the heading a right turn (i = 0) and a left turn (i = 2) lead to, for every node heading
+    (in a mirrored frame a right turn raises the local heading): two views of one periodically padded copy."""
+    padded = torch.cat([x[:, -1:], x, x[:, :1]], 1)
+    down, up = padded[:, :-2], padded[:, 2:]  # at heading h - 1, and at h + 1
+    return (up, down) if mirrored else (down, up)
+
+
+class _Speeds:
+    """The successor speed of each node speed under the three speed changes."""
+
+    def __init__(self, n_speeds: int):
+        s = torch.arange(n_speeds)
+        self.maps = [(s - 1).clamp(min=0), s, (s + 1).clamp(max=n_speeds - 1)]
+
+    def candidates(self, u: torch.Tensor) -> list[torch.Tensor]:
+        """``u (P, H, S, W)`` at the successor speed of each node speed, for each speed change ``j``."""
+        return [u.index_select(2, self.maps[0]), u, u.index_select(2, self.maps[2])]  # j = 1 keeps the speed
+
+
+def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirrored: bool = False) -> torch.Tensor:
+    """Backups of every node at ``P`` positions from their successor values ``u (P, H, S, W)``: ``(P, H, S, W)``.
+
+    The policy's cost is ``min_a (1 + u[row(a)]) - pref[a]`` plus the preference of the chosen action (the first in
+    action order among exact ties, as ``torch.min``); the true cost is ``1 + u_true[row(a*)]``.
+    """
+    q = speeds.candidates(u[..., :g] + 1.0)  # the cost of each speed change j, for every successor heading
+    # (q[1] is a fresh tensor, q[0] and q[2] copies: writing into them is safe)
+    # a stopped car may not stay stopped (domain.stall_mask): at speed 0 it must speed up (j = 2)
+    q[0][:, :, 0] = BANNED
+    q[1][:, :, 0] = BANNED
+    t = speeds.candidates(u[..., g:]) if true_values else None
+    tables = []
+    for pref in (_SIDE_F, _MID_F):  # the turns' preferences, then straight on's
+        low, *f = _first_min(*(q[j] - pref[j] for j in range(3)))
+        if pref[0] == 0.0:
+            p = _select_scalar(f, pref[1], pref[2])
+        else:  # pref[0] + (0, pref[1] - pref[0], ...) would round: select the three numbers themselves
+            p = torch.mul(f[0], pref[0]).add_(f[1], alpha=pref[1]).add_(f[2], alpha=pref[2])
+        tables.append((low, p, _select(f, *t) if true_values else None))
+    (side, side_p, side_t), (mid, mid_p, mid_t) = tables
+    # the heading change i: 0 turns right, 1 keeps the heading, 2 turns left
+    right, left = _turns(side, mirrored)
+    low, *f = _first_min(right, mid, left)
+    out = torch.empty(*u.shape[:-1], 2 * g if true_values else g)
+    torch.add(low, _select(f, *_ordered(side_p, mid_p, mirrored)), out=out[..., :g])
+    if true_values:
+        _select(f, *_ordered(side_t, mid_t, mirrored), out=out[..., g:]).add_(1.0)
+    return out
+
+
+def _ordered(side: torch.Tensor, mid: torch.Tensor, mirrored: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The three heading changes' tables in action order: right turn, straight on, left turn."""
+    right, left = _turns(side, mirrored)
+    return right, mid, left
+
+
+class _Follow:
+    """Nodes that take a given action per goal: where each node's cost is read, for the policy's and true costs."""
+
+    def __init__(self, action: torch.Tensor, n_h: int, n_s: int, mirrored: bool, true_values: bool):
+        """``action (R, G)`` long of the ``R = P * H * S`` nodes of a group (position-major)."""
+        r = action.shape[0]
+        local = successor_rows(torch.arange(r), n_h, n_s, banned=0, mirror=torch.full((r,), mirrored))  # (R, 9)
+        rows = local.gather(1, action)  # (R, G): the successor row of each node's action for each goal
+        self.index = torch.cat([rows, rows], 1) if true_values else rows
+
+    def __call__(self, u: torch.Tensor) -> torch.Tensor:
+        """``u (R, W)`` -> ``(R, W)``: ``1 + u[row(n, a(n, g)), g]``."""
+        return u.gather(0, self.index).add_(1.0)
+
+
+@dataclass
+class FixedActions:
+    """Positions whose nodes take a given action per goal instead of the minimum (see the module docstring).
+
+    Attributes:
+        positions: ``(M // (H * S),)`` bool, True at the positions whose nodes follow ``action``.
+        action: ``(M, G)`` uint8 action of every node and goal (read at those positions only).
+    """
+
+    positions: torch.Tensor
+    action: torch.Tensor
+
+
+class _Group:
+    """A few positions of a chunk: their nodes' successor rows, and which of the nodes the chunk updates."""
+
+    def __init__(self, pos: torch.Tensor, rows: Rows, where: torch.Tensor, hs: int, ncols: int,
+                 members: torch.Tensor, fixed: FixedActions | None, n_h: int, n_s: int, mirrored: bool,
+                 true_values: bool):
+        self.n_pos = len(pos)
+        nodes = (pos[:, None] * hs + torch.arange(hs)[None, :]).reshape(-1)
+        self.csr = rows.take(where[nodes]).csr(ncols)
+        keep = members[nodes]
+        self.take = None if bool(keep.all()) else keep.nonzero().flatten()  # the chunk's nodes among them
+        self.nodes = nodes if self.take is None else nodes[self.take]
+        self.follow, self.follow_mask = None, None
+        if fixed is not None:
+            follow = fixed.positions[pos]
+            if bool(follow.any()):
+                self.follow = _Follow(fixed.action.index_select(0, nodes).long(), n_h, n_s, mirrored, true_values)
+                self.follow_mask = None if bool(follow.all()) else follow.repeat_interleave(hs).float()[:, None]
+
+
+class _Chunk:
+    """The nodes of one Gauss-Seidel chunk, in groups of a few positions."""
+
+    def __init__(self, nodes: torch.Tensor, rows: Rows, where: torch.Tensor, hs: int, ncols: int, group: int,
+                 fixed: FixedActions | None, mirrored: bool, n_h: int, n_s: int, true_values: bool):
+        self.nodes, self.mirrored = nodes, mirrored
+        pos = torch.unique_consecutive(torch.div(nodes, hs, rounding_mode="floor"))
+        members = torch.zeros(len(where), dtype=torch.bool)
+        members[nodes] = True
+        self.groups = [_Group(pos[s:s + group], rows, where, hs, ncols, members, fixed, n_h, n_s, mirrored,
+                              true_values) for s in range(0, len(pos), group)]
+        self.order = torch.cat([gr.nodes for gr in self.groups])  # the chunk's nodes in group order
+
+
+class _Moves:
+    """How far a sweep moved the values: the largest move of values that did not rise by a whole step, and the nodes
+    that did (``moved >= 1 - tol``: they can reach no terminal, see ``value_iteration``)."""
+
+    def __init__(self, tol: float, g: int):
+        self.threshold = torch.tensor(1.0 - tol, dtype=torch.float32)  # compared in float32, as a tensor >= float
+        self.g = g
+        self.delta, self.delta_policy, self.rising = 0.0, 0.0, 0
+        self.ups: list[tuple[torch.Tensor, torch.Tensor]] = []  # (nodes, rising entries) of the groups with any
+
+    def add(self, nodes: torch.Tensor, moved: torch.Tensor) -> None:
+        g = self.g
+        if float(moved.amax()) < float(self.threshold):  # the common case: nothing rose a whole step
+            size = moved.abs()
+            self.delta = max(self.delta, float(size.amax()))
+            self.delta_policy = max(self.delta_policy, float(size[:, :g].amax()))
+            return
+        # 1 where moved >= threshold (the sign of a float32 difference is exact), else 0: float ops only
+        up = torch.sub(moved, self.threshold).sign_().add_(1.0).clamp_(max=1.0)
+        self.rising += int(up.amax(1).sum())
+        size = moved.abs_().mul_(up.neg().add_(1.0))  # rising entries count as 0
+        self.delta = max(self.delta, float(size.amax()))
+        self.delta_policy = max(self.delta_policy, float(size[:, :g].amax()))
+        self.ups.append((nodes, up))
+
+
+def _sweep_chunk(chunk: _Chunk, values: torch.Tensor, g: int, hs: tuple[int, int], speeds: _Speeds,
+                 true_values: bool, cap: float, moves: _Moves) -> None:
+    """Back up a chunk's nodes from the current ``values`` (synchronous within the chunk), then write them."""
+    n_h, n_s = hs
+    width = values.shape[1]
+    out = []
+    for gr in chunk.groups:
+        u = gr.csr @ values
+        v = None
+        if gr.follow is None or gr.follow_mask is not None:
+            v = _optimize(u.view(gr.n_pos, n_h, n_s, width), g, speeds, true_values, chunk.mirrored)
+            v = v.view(-1, width)
+        if gr.follow is not None:
+            fixed = gr.follow(u)
+            v = fixed if v is None else fixed.mul_(gr.follow_mask).addcmul_(v, 1.0 - gr.follow_mask)  # mask is 0/1
+        if gr.take is not None:
+            v = v.index_select(0, gr.take)
+        v = v.clamp_(max=cap)
+        moves.add(gr.nodes, v - values.index_select(0, gr.nodes))
+        out.append(v)
+    values.index_copy_(0, chunk.order, torch.cat(out))
 
 
 class _GoalFree:
@@ -63,6 +301,7 @@ class _GoalFree:
 
     def __init__(self, domain):
         self.domain = domain
+        self.spacing = domain.spacing
         self.n_goals, self.n_nodes, self.n_terminal = 1, domain.n_nodes, domain.n_terminal
         self.terminal_cost = torch.zeros(domain.n_terminal, 1)
 
@@ -71,6 +310,13 @@ class _GoalFree:
 
     def step(self, *args):
         return self.domain.step(*args)
+
+
+def goal_free_values(domain, max_sweeps: int = 300, tol: float = 1e-3, chunk_nodes: int = 16384,
+                     cap: float = DEFAULT_CAP, patience: int = 15) -> torch.Tensor:
+    """``(M,)``: the least number of steps to any terminal from every node (the goal-free option's values)."""
+    free = value_iteration(_GoalFree(domain), max_sweeps, tol, chunk_nodes, cap, False, patience)
+    return free.q.amin(-1)[0]  # the least action cost (not the preference-shifted value) of every node
 
 
 def value_iteration(
@@ -83,44 +329,56 @@ def value_iteration(
     patience: int = 15,
     log: Logger = no_log,
     checkpoint: Checkpoint | None = None,
+    fixed: FixedActions | None = None,
+    warm: torch.Tensor | None = None,
 ) -> LowLevelResult:
     """Solve a domain by value iteration.
 
     Values start from a lower bound (the least value of the block solved before, or the least terminal cost)
-    and rise monotonically to the fixed point. A node that can never reach a terminal (say, a stopped car
-    just off the track, which crashes back to a stop each step) rises by exactly one step per sweep forever;
-    when the number of nodes rising that fast has not changed for ``patience`` sweeps, they are set to
-    ``cap`` at once (so that their neighbours stop leaning on them) and the sweeps go on until every value
-    has settled.
+    and rise monotonically to the fixed point; options (``G > 1``) start from an upper bound instead (the goal-free
+    cost plus the largest pseudo-cost) and fall. A node that can never reach a terminal (say, a stopped car just off
+    the track, which crashes back to a stop each step) rises by exactly one step per sweep forever; when the number
+    of nodes rising that fast has not changed for ``patience`` sweeps, they are set to ``cap`` at once (so that their
+    neighbours stop leaning on them) and the sweeps go on until every value has settled.
 
     Args:
         domain: an ``OptionDomain`` or ``TrackDomain``.
         max_sweeps: sweeps per block at most.
         tol: a block has settled when no other value moved more than this (steps) in a sweep.
-        chunk_nodes: nodes per sparse matrix (bounds memory: ``chunk_nodes * 9 * W`` floats).
+        chunk_nodes: nodes per Gauss-Seidel chunk.
         cap: value of nodes that reach no terminal.
         true_values: also compute each goal's greedy true cost (for options).
         patience: sweeps the set of ever-rising nodes must stay unchanged before they are capped.
-        checkpoint: where to save values and counters between sweeps and resume from (same result).
         log: ``log(tag, value, step)`` for learning curves.
+        checkpoint: where to save values and counters between sweeps and resume from (same result).
+        fixed: positions whose nodes follow given actions (see ``FixedActions``).
+        warm: ``(M,)`` the goal-free values, when the caller has them (options start from them).
+    Returns:
+        ``LowLevelResult`` with ``successor (M, G)``, the successor-state values ``U`` (``q`` is built from them
+        when it is read), and ``v_true``.
     """
     g, m, t = domain.n_goals, domain.n_nodes, domain.n_terminal
-    warm = None
+    n_h, n_s = grid_shape(domain)
+    hs = n_h * n_s
+    speeds = _Speeds(n_s)
+    top = 0.0
     if g > 1:
         # Start from above: terminating the fastest way and paying the largest pseudo-cost bounds every goal's
-        # cost, V_free + max pseudo >= T(V_free + max pseudo), so values fall monotonically to the fixed
-        # point in about as many sweeps as the paths are long, whatever the size of the pseudo-costs.
-        free = value_iteration(_GoalFree(domain), max_sweeps, tol, chunk_nodes, cap, False, patience)
-        warm = free.q.amin(-1)[0]  # (M,)
+        # cost, V_free + max pseudo >= T(V_free + max pseudo), so values fall monotonically to the fixed point in
+        # about as many sweeps as the paths are long, whatever the size of the pseudo-costs.
+        if warm is None:
+            warm = goal_free_values(domain, max_sweeps, tol, chunk_nodes, cap, patience)
         top = float(domain.terminal_cost.max())
+    else:
+        warm = None
     width = 2 * g if true_values else g
     values = torch.full((m + t + 1, width), cap, dtype=torch.float32)
     values[m:m + t, :g] = domain.terminal_cost
     values[m:m + t, g:] = 0.0
     values[m + t] = BANNED
-    q_table = torch.full((g, m, N_ACTIONS), cap, dtype=torch.float32)
     lower = torch.cat([domain.terminal_cost.amin(0), torch.zeros(width - g)]) if true_values else \
         domain.terminal_cost.amin(0)
+    successor = torch.full((m, g), cap, dtype=torch.float32)
     sweeps_total, block_sweeps, capped_total, t0 = 0, [], 0, time.perf_counter()
     checkpoint = checkpoint or Checkpoint(None)
     blocks = domain.blocks()
@@ -130,7 +388,8 @@ def value_iteration(
     if saved is not None:
         tensors, counters = saved
         values, lower = tensors["values"], tensors["lower"]
-        q_table = tensors.get("q_table", q_table)
+        if "successor" in tensors:
+            successor = tensors["successor"]
         first_block, first_sweep = counters["block"], counters["sweep"]
         rising_before, stable = counters["rising_before"], counters["stable"]
         sweeps_total, block_sweeps, capped_total = counters["sweeps"], counters["block_sweeps"], counters["capped"]
@@ -138,18 +397,21 @@ def value_iteration(
 
     def save(block: int, sweep: int) -> None:
         tensors = {"values": values, "lower": lower}
-        if len(blocks) > 1:  # a single block fills its action costs only at the end
-            tensors["q_table"] = q_table
+        if len(blocks) > 1:  # a single block fills its successor values only at the end
+            tensors["successor"] = successor
         checkpoint.save(tensors, {"block": block, "sweep": sweep, "rising_before": rising_before, "stable": stable,
                                   "sweeps": sweeps_total, "block_sweeps": block_sweeps, "capped": capped_total})
 
+    group = max(1, GROUP_FLOATS // (hs * width))  # positions per slab
     for b, block in enumerate(blocks):
         if b < first_block:
             continue
-        chunks = []
-        for start in range(0, len(block.nodes), chunk_nodes):
-            sl = slice(start, start + chunk_nodes)
-            chunks.append((block.nodes[sl], _transition_matrix(domain, block.state[sl], block.tile[sl], m + t)))
+        rows = step_rows(domain, block.state, block.tile)  # row i: node block.nodes[i] as a successor state
+        where = torch.full((m,), -1, dtype=torch.long)
+        where[block.nodes] = torch.arange(len(block.nodes))
+        mirrored = _mirrored(domain, block)
+        chunks = [_Chunk(block.nodes[s:s + chunk_nodes], rows, where, hs, m + t + 1, group, fixed, mirrored, n_h, n_s,
+                         true_values) for s in range(0, len(block.nodes), chunk_nodes)]
         resuming = b == first_block and first_sweep > 0
         if not resuming:
             rising_before, stable = -1, 0
@@ -160,16 +422,10 @@ def value_iteration(
                 values[block.nodes, g:] = warm[block.nodes, None]
         sweep = first_sweep - 1 if resuming else -1
         for sweep in range(first_sweep if resuming else 0, max_sweeps):
-            delta, rising, delta_policy, ups = 0.0, 0, 0.0, []
-            for nodes, p in chunks:
-                _, v = _backup(p, values, g, cap)
-                moved = v - values[nodes]
-                up = moved >= 1.0 - tol
-                ups.append(up)
-                rising += int(up.any(1).sum())
-                delta = max(delta, float(moved.abs().masked_fill(up, 0.0).max()))
-                delta_policy = max(delta_policy, float(moved[:, :g].abs().masked_fill(up[:, :g], 0.0).max()))
-                values[nodes] = v
+            moves = _Moves(tol, g)
+            for chunk in chunks:
+                _sweep_chunk(chunk, values, g, (n_h, n_s), speeds, true_values, cap, moves)
+            delta, delta_policy, rising = moves.delta, moves.delta_policy, moves.rising
             sweeps_total += 1
             log("vi/max_delta", delta, sweeps_total)
             log("vi/max_delta_policy", delta_policy, sweeps_total)
@@ -178,15 +434,15 @@ def value_iteration(
             stable = stable + 1 if rising == rising_before else 0
             rising_before = rising
             if stable >= patience:  # the same nodes keep rising by a step a sweep: no terminal is reachable
-                for (nodes, _), up in zip(chunks, ups):
+                for nodes, up in moves.ups:
+                    up = up > 0.5
                     capped_total += int(up.any(1).sum())
                     values[nodes] = values[nodes].masked_fill(up, cap)
                 stable, rising_before = 0, -1
             if checkpoint.due():
                 save(b, sweep + 1)
-        for nodes, p in chunks:  # action costs consistent with the final (capped) values
-            q, _ = _backup(p, values, g, cap)
-            q_table[:, nodes] = q.clamp(max=cap).permute(2, 0, 1)
+        # successor values consistent with the final (capped) values
+        successor[block.nodes] = rows.csr(m + t + 1) @ values[:, :g]
         block_sweeps.append(sweep + 1)
         lower = values[block.nodes].amin(0)
         if checkpoint.due() and b + 1 < len(blocks):
@@ -197,4 +453,31 @@ def value_iteration(
     stats = {"sweeps": sweeps_total, "max_block_sweeps": max(block_sweeps), "capped_nodes": capped_total,
              "resumed_at": resumed_at,
              "wall_s": time.perf_counter() - t0}
-    return LowLevelResult(q_table, v_true, stats)
+    live, mirror = torch.zeros(m, dtype=torch.bool), torch.zeros(m, dtype=torch.bool)
+    for block in blocks:
+        live[block.nodes] = True
+        mirror[block.nodes] = _mirrored(domain, block)
+    return LowLevelResult(None, v_true, stats, successor=successor, expand=_Expander(live, mirror, n_h, n_s, cap))
+
+
+def _mirrored(domain, block) -> bool:
+    """Whether a block's nodes live in a mirrored frame (a right turn's tile of a track)."""
+    frames = getattr(domain, "frames", None)
+    return frames is not None and bool(frames.mirror(block.tile[:1])[0] < 0)
+
+
+class _Expander:
+    """Builds ``q (G, M, A)`` from successor values: ``min(1 + U[row(n, a)], cap)``, ``cap`` at nodes no block holds and
+    for the actions a stopped car may not take (what value iteration's action costs always held there)."""
+
+    def __init__(self, live: torch.Tensor, mirror: torch.Tensor, n_h: int, n_s: int, cap: float):
+        self.live, self.mirror, self.n_h, self.n_s, self.cap = live, mirror, n_h, n_s, cap
+
+    def __call__(self, successor: torch.Tensor) -> torch.Tensor:
+        m, g = successor.shape
+        rows = successor_rows(torch.arange(m), self.n_h, self.n_s, banned=m,
+                              mirror=self.mirror if bool(self.mirror.any()) else None)
+        ext = torch.cat([successor, torch.full((1, g), BANNED)])
+        q = (ext.index_select(0, rows.reshape(-1)).add_(1.0)).view(m, N_ACTIONS, g).clamp_(max=self.cap)
+        q[~self.live] = self.cap
+        return q.permute(2, 0, 1).contiguous()
