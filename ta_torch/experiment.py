@@ -31,7 +31,7 @@ from ta_torch.io import atomic_write_json
 from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
 from ta_torch.option_model import model_dir, obtain_model, track_contexts
-from ta_torch.options import learn_library
+from ta_torch.options import learn_library, track_kinds
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import HRLController
 from ta_torch.sim import DYNAMICS_VERSION
@@ -156,13 +156,21 @@ def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | 
         lib = load_library(path, p.spacing, p.partition, p.pseudo, p.low_level.describe())
         log.info("option library: loaded %s (learned in %.1f s CPU)", path, lib.stats.get("cpu_s", float("nan")))
         return lib, True
+    workers = _workers()
     lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
-                        checkpoint=checkpoint)
+                        checkpoint=checkpoint, workers=workers)
     for kind, opts in lib.sets.items():
         _check_finite(f"option library ({kind})", *(table.values for table in opts.tables().values()))
-    save_library(lib, path)
-    log.info("option library: learned in %.1f s CPU, saved to %s", lib.stats["cpu_s"], path)
+    _, saved = _timed(lambda: save_library(lib, path, workers))
+    log.info("option library: learned in %.1f s CPU (%.1f s wall), saved to %s (%.1f MB) in %.1f s", lib.stats["cpu_s"],
+             lib.stats["wall_s"], path, path.stat().st_size / 1e6, saved["wall_s"])
     return lib, False
+
+
+def _workers() -> int:
+    """How many independent jobs (the two tile types' option sets or outcome tables) run side by side: the run's
+    torch threads (config ``threads``), at most 2."""
+    return max(1, min(2, torch.get_num_threads()))
 
 
 def obtain_option_model(p: Plan, library, contexts=None):
@@ -173,12 +181,15 @@ def obtain_option_model(p: Plan, library, contexts=None):
     if settings is None:
         return None, None
     contexts = track_contexts(p.track.tiles) if contexts is None else contexts
-    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info)
+    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info,
+                        workers=_workers())
 
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, loaded = obtain_library(p, board, reuse, checkpoint)
     model, model_info = obtain_option_model(p, library)
+    # the tables the track's tiles use, read (checked, decompressed) before the abstract stage is timed
+    _, read_times = _timed(lambda: library.read(track_kinds(p.track.tiles)))
     result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
     _check_finite("abstract", result.policy.completion)
     controller = HRLController(result.policy, p.abstract.option_step_limit)
@@ -191,7 +202,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "abstract": {**p.abstract.describe(), **result.stats},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
-                    "stats": library.stats},
+                    "read_cpu_s": read_times["cpu_s"], "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
     }

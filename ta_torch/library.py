@@ -109,10 +109,12 @@ def _compressed(tensors: dict[str, torch.Tensor]) -> list[str]:
     return [name for name in tensors if not name.endswith(".parent")]
 
 
-def save_library(library: OptionLibrary, path: Path) -> None:
-    """Write the library (its value tables compressed) and set its ``fingerprint`` from the file written."""
+def save_library(library: OptionLibrary, path: Path, workers: int = 1) -> None:
+    """Write the library (its value tables compressed, on ``workers`` threads) and set its ``fingerprint`` from the
+    file written."""
     tensors = library_tensors(library)
-    store.write(Path(path), STORE_KIND, tensors, library_metadata(library), compress=_compressed(tensors))
+    store.write(Path(path), STORE_KIND, tensors, library_metadata(library), compress=_compressed(tensors),
+                workers=workers)
     from ta_torch.option_model import library_fingerprint
 
     library.fingerprint = library_fingerprint(read_header(path))

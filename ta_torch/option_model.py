@@ -40,6 +40,7 @@ import torch
 from ta_torch import sim, store
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid
+from ta_torch.learners.base import map_workers, single_threaded_ops
 from ta_torch.library import KEYS, library_metadata, library_tensors
 from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
 from ta_torch.sim import HEADING_STEP, SPEED_STEP, STRAIGHT_ON, wrap_index
@@ -372,7 +373,7 @@ def _run_recording(executor: OptionExecutor, state: torch.Tensor, tile: torch.Te
 
 
 def build_tables(library: OptionLibrary, settings: ModelSettings, contexts, local: torch.Tensor | None = None,
-                 key: torch.Tensor | None = None) -> dict[str, tuple[ContextModel, dict]]:
+                 key: torch.Tensor | None = None, workers: int = 1) -> dict[str, tuple[ContextModel, dict]]:
     """Build the outcome tables of ``contexts`` over their entry bands (or the given snapped states and keys).
 
     The contexts of one tile type share one run of every option from every entry: the run on the type's finish
@@ -380,66 +381,66 @@ def build_tables(library: OptionLibrary, settings: ModelSettings, contexts, loca
     tile ``N``) a run goes exactly the same way unless it crosses onto a point outside tile ``N``, finally or in a
     stopped car's look-ahead (``_run_recording``): those runs alone are simulated again on ``XN``'s own track. The
     other runs went on into tile ``N`` where the finish run finished: their end states give ``N``'s entry states.
-    A single context of a type is simulated directly.
+    A single context of a type is simulated directly. ``workers`` > 1 builds the two tile types side by side.
 
-    Returns ``{context: (table, stats)}``; the stats hold each table's CPU and wall seconds (the shared run is
-    counted with the finish context) and the runs simulated again.
+    Returns ``{context: (table, stats)}``; the stats hold each table's CPU (its thread's) and wall seconds (the
+    shared run counted with the finish context) and the runs simulated again.
     """
+    def build_kind(kind: str) -> dict[str, tuple[ContextModel, dict]]:
+        return _build_kind(library, settings, [c for c in contexts if c[0] == kind], local, key)
+
+    with single_threaded_ops():
+        parts = map_workers(build_kind, [k for k in ("S", "L") if any(c[0] == k for c in contexts)], workers)
+    return {context: built for part in parts for context, built in part.items()}
+
+
+def _build_kind(library: OptionLibrary, settings: ModelSettings, wanted: list[str], local, key) -> dict:
+    kind = wanted[0][0]
     out = {}
-    for kind in ("S", "L"):
-        wanted = [c for c in contexts if c[0] == kind]
-        if not wanted:
-            continue
-        base = ContextModel(kind + "F", library, settings)
-        band_local, band_key = entry_band(base.grid, settings.snap_cells) if local is None else (local, key)
-        n, g = len(band_key), library.n_goals
-        if len(wanted) == 1:
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            model = ContextModel(wanted[0], library, settings)
-            model.add(band_local, band_key)
-            out[wanted[0]] = (model, {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0,
-                                      "entries": n})
-            continue
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        step = max(1, _CARS_PER_BATCH // g)
-        columns, ends, illegal = [], [], []
-        for i in range(0, n, step):  # a loop over batches of entry states, each batched over all options
-            m = len(band_key[i:i + step])
-            cols, end, ill = base.simulate_pairs(band_local[i:i + step].repeat_interleave(g, 0),
-                                                 torch.arange(g).repeat(m), record=True)
-            columns.append(cols)
-            ends.append(end)
-            illegal.append(ill)
-        columns = {name: torch.cat([c[name] for c in columns]) for name in base.COLUMNS}
-        end, illegal = torch.cat(ends), torch.cat(illegal)
-        shared = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
-        for context in wanted:
-            cpu0, wall0 = time.process_time(), time.perf_counter()
-            model = base if context == kind + "F" else ContextModel(context, library, settings)
-            cols = {name: value.clone() for name, value in columns.items()}
-            again = 0
-            if context[1] != "F":
-                cols["code"][cols["code"] == FINISHED] = GOING  # crossed onto tile N: went on
-                cols["next_key"], cols["next_offset"] = model._encode_next(cols["code"], end)
-                redo = illegal[:, NEXT_KINDS.index(context[1])].nonzero().flatten()
-                again = len(redo)
-                for i in range(0, len(redo), _CARS_PER_BATCH):
-                    part = redo[i:i + _CARS_PER_BATCH]
-                    fresh, _, _ = model.simulate_pairs(band_local[torch.div(part, g, rounding_mode="floor")],
-                                                       part % g)
-                    for name, value in fresh.items():
-                        cols[name][part] = value
-            model.outcomes.append(band_key, {name: v.view(n, g, *v.shape[1:]) for name, v in cols.items()})
-            stats = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, "entries": n,
-                     "simulated_again": again, "shared_run": kind + "F"}
-            if context == kind + "F":
-                stats["cpu_s"] += shared["cpu_s"]
-                stats["wall_s"] += shared["wall_s"]
-            out[context] = (model, stats)
-        if kind + "F" not in wanted:  # the shared run counts with the first context built from it
-            first = out[wanted[0]][1]
-            first["cpu_s"] += shared["cpu_s"]
-            first["wall_s"] += shared["wall_s"]
+    base = ContextModel(kind + "F", library, settings)
+    band_local, band_key = entry_band(base.grid, settings.snap_cells) if local is None else (local, key)
+    n, g = len(band_key), library.n_goals
+    if len(wanted) == 1:
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        model = ContextModel(wanted[0], library, settings)
+        model.add(band_local, band_key)
+        return {wanted[0]: (model, {"cpu_s": time.thread_time() - cpu0, "wall_s": time.perf_counter() - wall0,
+                                    "entries": n})}
+    cpu0, wall0 = time.thread_time(), time.perf_counter()
+    step = max(1, _CARS_PER_BATCH // g)
+    columns, ends, illegal = [], [], []
+    for i in range(0, n, step):  # a loop over batches of entry states, each batched over all options
+        m = len(band_key[i:i + step])
+        cols, end, ill = base.simulate_pairs(band_local[i:i + step].repeat_interleave(g, 0),
+                                             torch.arange(g).repeat(m), record=True)
+        columns.append(cols)
+        ends.append(end)
+        illegal.append(ill)
+    columns = {name: torch.cat([c[name] for c in columns]) for name in base.COLUMNS}
+    end, illegal = torch.cat(ends), torch.cat(illegal)
+    shared = {"cpu_s": time.thread_time() - cpu0, "wall_s": time.perf_counter() - wall0}
+    for context in wanted:
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        model = base if context == kind + "F" else ContextModel(context, library, settings)
+        cols = {name: value.clone() for name, value in columns.items()}
+        again = 0
+        if context[1] != "F":
+            cols["code"][cols["code"] == FINISHED] = GOING  # crossed onto tile N: went on
+            cols["next_key"], cols["next_offset"] = model._encode_next(cols["code"], end)
+            redo = illegal[:, NEXT_KINDS.index(context[1])].nonzero().flatten()
+            again = len(redo)
+            for i in range(0, len(redo), _CARS_PER_BATCH):
+                part = redo[i:i + _CARS_PER_BATCH]
+                fresh, _, _ = model.simulate_pairs(band_local[torch.div(part, g, rounding_mode="floor")], part % g)
+                for name, value in fresh.items():
+                    cols[name][part] = value
+        model.outcomes.append(band_key, {name: v.view(n, g, *v.shape[1:]) for name, v in cols.items()})
+        stats = {"cpu_s": time.thread_time() - cpu0, "wall_s": time.perf_counter() - wall0, "entries": n,
+                 "simulated_again": again, "shared_run": kind + "F"}
+        out[context] = (model, stats)
+    first = out[kind + "F"][1] if kind + "F" in out else out[wanted[0]][1]  # the shared run counts with one
+    first["cpu_s"] += shared["cpu_s"]
+    first["wall_s"] += shared["wall_s"]
     return out
 
 
@@ -506,7 +507,7 @@ def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSetting
 
 
 def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSettings, contexts,
-                 log=lambda msg: None) -> tuple[dict[str, ContextModel], dict]:
+                 log=lambda msg: None, workers: int = 1) -> tuple[dict[str, ContextModel], dict]:
     """Load the tables of ``contexts`` from ``directory``, building (and saving) the missing ones.
 
     Returns the tables and a summary: which contexts were built and loaded, the CPU and wall seconds the tables
@@ -517,7 +518,7 @@ def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSetting
     models, built, loaded = {}, [], []
     cpu, wall, size = 0.0, 0.0, 0
     missing = [c for c in contexts if not (directory / f"{c}.safetensors").exists()]
-    fresh = build_tables(library, settings, missing) if missing else {}
+    fresh = build_tables(library, settings, missing, workers=workers) if missing else {}
     for context in contexts:
         path = directory / f"{context}.safetensors"
         if context in fresh:

@@ -31,7 +31,7 @@ import torch
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.grid import UniformGrid
-from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, no_log
+from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS, TrackSim
@@ -270,6 +270,17 @@ class OptionLibrary:
     def n_goals(self) -> int:
         return self.partition.n_cells
 
+    def read(self, kinds=TILE_KINDS) -> None:
+        """Read (and check and decompress) now every table of the option sets of ``kinds`` not read yet."""
+        for kind in kinds:
+            for table in self.sets[kind].tables().values():
+                table.padded  # noqa: B018 - reading it is the point
+
+
+def track_kinds(tiles: str) -> tuple[str, ...]:
+    """The option sets a track's tiles use."""
+    return tuple(kind for kind in TILE_KINDS if any((tile == "S") == (kind == "S") for tile in tiles))
+
 
 def band_positions(grid: UniformGrid, is_turn: bool, band: float) -> torch.Tensor:
     """``(M,)`` bool: the nodes at positions within ``band`` metres of the exit edge, measured along the tile (x for a
@@ -329,21 +340,23 @@ def _learn_airports(domain: OptionDomain, partition: Airports, pseudo: PseudoRew
 
 
 def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner,
-                  log: Logger = no_log, checkpoint=None) -> OptionLibrary:
+                  log: Logger = no_log, checkpoint=None, workers: int = 1) -> OptionLibrary:
     """Learn the straight and left-turn option sets with a low-level learner (``learner.learn``).
 
     Value iteration's sets keep successor values (``SuccessorPolicy``), other learners' their action costs
     (``ActionPolicy``); an ``Airports`` partition gives an airports set (``AirportsPolicy``), by value iteration.
     ``checkpoint`` (a ``checkpoint.Checkpoint``): each option set checkpoints beside it and a killed run resumes.
+    ``workers`` > 1 learns the two sets side by side (each on one thread: ``learners.base.single_threaded_ops``);
+    their CPU seconds are each thread's own, so ``stats["cpu_s"]`` is the same either way.
     """
     from ta_torch.checkpoint import Checkpoint
 
     checkpoint = checkpoint or Checkpoint(None)
-    sets, stats = {}, {}
-    for kind in TILE_KINDS:
+
+    def learn_kind(kind: str) -> tuple[OptionSet, dict]:
         domain = OptionDomain(kind == "L", spacing, partition, pseudo)
-        cpu0, wall0 = time.process_time(), time.perf_counter()
-        kind_log = lambda tag, v, s, k=kind: log(f"options_{k}/{tag}", v, s)  # noqa: E731
+        cpu0, wall0 = time.thread_time(), time.perf_counter()
+        kind_log = lambda tag, v, s: log(f"options_{kind}/{tag}", v, s)  # noqa: E731
         if isinstance(partition, Airports):
             policy, v_true, learned = _learn_airports(domain, partition, pseudo, learner, kind_log,
                                                       checkpoint.child(kind))
@@ -357,10 +370,17 @@ def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoRewa
                 policy = ActionPolicy(domain.grid, Table(live, result.q[:, live].permute(1, 0, 2),
                                                          (domain.n_goals, N_ACTIONS)))
         true = Table(domain.live, v_true[:, domain.live].t(), (domain.n_goals,))
-        stats[kind] = {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0, **learned}
-        sets[kind] = OptionSet(kind, domain.grid, policy, true)
+        stats = {"cpu_s": time.thread_time() - cpu0, "wall_s": time.perf_counter() - wall0, **learned}
+        return OptionSet(kind, domain.grid, policy, true), stats
+
+    wall0 = time.perf_counter()
+    with single_threaded_ops():
+        learned = map_workers(learn_kind, TILE_KINDS, workers)
+    sets = {kind: opts for kind, (opts, _) in zip(TILE_KINDS, learned)}
+    stats = {kind: st for kind, (_, st) in zip(TILE_KINDS, learned)}
     stats["cpu_s"] = sum(stats[k]["cpu_s"] for k in TILE_KINDS)
-    stats["wall_s"] = sum(stats[k]["wall_s"] for k in TILE_KINDS)
+    stats["wall_s"] = time.perf_counter() - wall0
+    stats["workers"] = workers
     return OptionLibrary(spacing, partition, pseudo, learner.describe(), sets, stats)
 
 

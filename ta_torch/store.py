@@ -222,12 +222,15 @@ def _compress_plane(plane: torch.Tensor) -> tuple[bytes, bool]:
     return (packed, True) if len(packed) < len(raw) else (raw, False)
 
 
-def encode(tensors: dict[str, torch.Tensor]) -> dict[str, tuple[torch.Tensor, Encoding]]:
+def encode(tensors: dict[str, torch.Tensor], workers: int = 1) -> dict[str, tuple[torch.Tensor, Encoding]]:
     """Compress tensors (see the module docstring): ``{name: (uint8 blob, Encoding)}``. Planes are compressed on
-    ``torch.get_num_threads()`` threads (zlib releases the GIL)."""
+    ``workers`` threads (zlib releases the GIL)."""
     jobs = [(name, p, plane) for name, t in tensors.items() for p, plane in enumerate(_planes(t))]
-    with ThreadPoolExecutor(max_workers=max(1, torch.get_num_threads())) as pool:
-        packed = list(pool.map(lambda job: _compress_plane(job[2]), jobs))
+    if workers > 1 and len(jobs) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            packed = list(pool.map(lambda job: _compress_plane(job[2]), jobs))
+    else:
+        packed = [_compress_plane(job[2]) for job in jobs]
     out = {}
     for name, t in tensors.items():
         parts = [pk for (n, _, _), pk in zip(jobs, packed) if n == name]
@@ -263,9 +266,9 @@ def _decode(blob: memoryview, enc: Encoding, out: torch.Tensor | None = None) ->
 
 
 def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: dict[str, str],
-          compress: Iterable[str] = ()) -> None:
+          compress: Iterable[str] = (), workers: int = 1) -> None:
     """Write ``tensors`` and the string ``metadata`` atomically, adding the store's keys (``STORE_KEYS``); the
-    tensors named in ``compress`` are stored compressed (see the module docstring)."""
+    tensors named in ``compress`` are stored compressed (see the module docstring), on ``workers`` threads."""
     for key, value in metadata.items():
         if not isinstance(value, str):
             raise TypeError(f"store.write: metadata {key!r} must be a string, got {type(value).__name__}")
@@ -280,7 +283,7 @@ def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: di
     for name in compress:
         if name not in tensors:
             raise ValueError(f"store.write: cannot compress {name!r}, which is not among the tensors")
-    encoded = encode({name: tensors[name] for name in compress})
+    encoded = encode({name: tensors[name] for name in compress}, workers)
     stored = {name: encoded[name][0] if name in encoded else t for name, t in tensors.items()}
     meta = {**metadata, **own, "checksums": json.dumps(checksums(stored), sort_keys=True)}
     if encoded:

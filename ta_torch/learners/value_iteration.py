@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import torch
 
 from ta_torch.checkpoint import Checkpoint
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log, single_threaded_ops
 from ta_torch.sim import N_ACTIONS
 
 BANNED = 1.0e9  # the value of the row that excluded actions read
@@ -47,7 +47,9 @@ GROUP_FLOATS = 1 << 15  # floats per (positions, headings, speeds, columns) slab
 _SIDE = ACTION_PREFERENCE[0:3]
 _MID = ACTION_PREFERENCE[3:6]
 assert torch.equal(ACTION_PREFERENCE[6:9], _SIDE), "the preference must not depend on the turn's direction"
-_SIDE_F, _MID_F = _SIDE.tolist(), _MID.tolist()  # the same float32 numbers, as Python floats
+# per speed change j, (2, 1, 1, 1, 1): the preference of a turn and of straight on, for both tables at once
+_PREFS = [torch.stack([_SIDE[j], _MID[j]]).view(2, 1, 1, 1, 1) for j in range(3)]
+_ONE = torch.tensor(1.0)
 
 
 def successor_rows(node: torch.Tensor, n_headings: int, n_speeds: int, banned: int = -1,
@@ -123,11 +125,6 @@ def _select(f, x0, x1, x2, out: torch.Tensor | None = None) -> torch.Tensor:
     return torch.mul(f[0], x0, out=out).addcmul_(f[1], x1).addcmul_(f[2], x2)
 
 
-def _select_scalar(f, x1: float, x2: float) -> torch.Tensor:
-    """``_select`` of the numbers ``0, x1, x2`` or, with ``x1, x2`` shifted by one, of three numbers (see callers)."""
-    return torch.mul(f[1], x1).add_(f[2], alpha=x2)
-
-
 def _turns(x: torch.Tensor, mirrored: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """``x (P, H, ...)`` at the heading a right turn (i = 0) and a left turn (i = 2) lead to, for every node heading
     (in a mirrored frame a right turn raises the local heading): two views of one periodically padded copy."""
@@ -154,28 +151,23 @@ def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirro
     The policy's cost is ``min_a (1 + u[row(a)]) - pref[a]`` plus the preference of the chosen action (the first in
     action order among exact ties, as ``torch.min``); the true cost is ``1 + u_true[row(a*)]``.
     """
-    q = speeds.candidates(u[..., :g] + 1.0)  # the cost of each speed change j, for every successor heading
+    q = speeds.candidates(u[..., :g] + _ONE)  # the cost of each speed change j, for every successor heading
     # (q[1] is a fresh tensor, q[0] and q[2] copies: writing into them is safe)
     # a stopped car may not stay stopped (domain.stall_mask): at speed 0 it must speed up (j = 2)
     q[0][:, :, 0] = BANNED
     q[1][:, :, 0] = BANNED
-    t = speeds.candidates(u[..., g:]) if true_values else None
-    tables = []
-    for pref in (_SIDE_F, _MID_F):  # the turns' preferences, then straight on's
-        low, *f = _first_min(*(q[j] - pref[j] for j in range(3)))
-        if pref[0] == 0.0:
-            p = _select_scalar(f, pref[1], pref[2])
-        else:  # pref[0] + (0, pref[1] - pref[0], ...) would round: select the three numbers themselves
-            p = torch.mul(f[0], pref[0]).add_(f[1], alpha=pref[1]).add_(f[2], alpha=pref[2])
-        tables.append((low, p, _select(f, *t) if true_values else None))
-    (side, side_p, side_t), (mid, mid_p, mid_t) = tables
+    # both tables at once, (2, P, H, S, G): the turns' preferences (i = 0, 2) and straight on's (i = 1)
+    low, *f1 = _first_min(*(q[j] - _PREFS[j] for j in range(3)))
+    p = torch.mul(f1[0], _PREFS[0]).addcmul_(f1[1], _PREFS[1]).addcmul_(f1[2], _PREFS[2])
+    side, mid, side_p, mid_p = low[0], low[1], p[0], p[1]
     # the heading change i: 0 turns right, 1 keeps the heading, 2 turns left
     right, left = _turns(side, mirrored)
     low, *f = _first_min(right, mid, left)
     out = torch.empty(*u.shape[:-1], 2 * g if true_values else g)
     torch.add(low, _select(f, *_ordered(side_p, mid_p, mirrored)), out=out[..., :g])
     if true_values:
-        _select(f, *_ordered(side_t, mid_t, mirrored), out=out[..., g:]).add_(1.0)
+        tv = _select(f1, *speeds.candidates(u[..., g:]))  # (2, P, H, S, G): the true cost at each table's choice
+        _select(f, *_ordered(tv[0], tv[1], mirrored), out=out[..., g:]).add_(_ONE)
     return out
 
 
@@ -319,7 +311,14 @@ def goal_free_values(domain, max_sweeps: int = 300, tol: float = 1e-3, chunk_nod
     return free.q.amin(-1)[0]  # the least action cost (not the preference-shifted value) of every node
 
 
-def value_iteration(
+def value_iteration(domain, *args, **kwargs) -> LowLevelResult:
+    """Solve a domain by value iteration (``_value_iteration``), with torch ops on one thread
+    (``learners.base.single_threaded_ops``: its slabs are small)."""
+    with single_threaded_ops():
+        return _value_iteration(domain, *args, **kwargs)
+
+
+def _value_iteration(
     domain,
     max_sweeps: int = 300,
     tol: float = 1e-3,
