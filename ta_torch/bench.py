@@ -6,7 +6,11 @@ Measures, in one run and on one machine:
 2. the scalar pure-Python reference (``ta_torch.reference.step``) on the same kind of cars, and the ratio
    batched / scalar at N = 65,536;
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
-   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries.
+   ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
+4. option execution (``OptionExecutor.act``: the executor Algorithm 1's cars call every step) on m4, car-steps per
+   second, with option sets that store successor values (the library's form: 9 successor values read per corner)
+   against the same options stored as action costs (``OptionSet.from_q``, the format-2 form), which choose the same
+   actions.
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints a Markdown table
 and writes JSON (``--out``, default ``bench.json``).
@@ -149,6 +153,53 @@ def bench_interpolation(queries: int, gen: torch.Generator, target_s: float, rep
             "grid_sample_queries_per_s": theirs_qps, "ratio": ours_qps / theirs_qps, "max_abs_diff": max_abs_diff}
 
 
+def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
+    """``OptionExecutor.act`` of ``n`` cars spread over m4 following random options, on random successor values at the
+    SPEC grid's live nodes, against the same options as action costs."""
+    from ta_torch.domain import GridSpacing, live_nodes
+    from ta_torch.frames import TrackFrames
+    from ta_torch.learners.value_iteration import BANNED, successor_rows
+    from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table
+    from ta_torch.partition import Partition, PseudoReward
+
+    spacing = GridSpacing()
+    partition = Partition(goals, 1, 1)
+    compact, full = {}, {}
+    for kind in ("S", "L"):
+        grid = spacing.tile_grid(kind == "L")
+        live = live_nodes(grid, kind == "L")
+        succ = torch.rand(len(live), goals, generator=gen) * 50
+        true = torch.rand(len(live), goals, generator=gen) * 50
+        compact[kind] = OptionSet(kind, grid, SuccessorPolicy(grid, Table(live, succ, (goals,))),
+                                  Table(live, true, (goals,)))
+        # the same options as action costs at every node (what format 2 stored)
+        full_succ = torch.full((grid.n_nodes, goals), 1e4)
+        full_succ[live] = succ
+        rows = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
+        ext = torch.cat([full_succ, torch.full((1, goals), BANNED)])
+        action_costs = ext[rows].add_(1.0).clamp_(max=1e4).permute(2, 0, 1)
+        dead = torch.ones(grid.n_nodes, dtype=torch.bool)
+        dead[live] = False
+        action_costs[:, dead] = 1e4
+        full_true = torch.full((goals, grid.n_nodes), 1e4)
+        full_true[:, live] = true.t()
+        full[kind] = OptionSet.from_q(kind, action_costs, full_true, grid)
+    track = standard_track("m4")
+    frames = TrackFrames(track)
+    state, tile = sample_cars(track, n, gen)
+    goal = torch.randint(0, goals, (n,), generator=gen)
+    out: dict[str, Any] = {"n": n, "goals": goals}
+    actions = {}
+    for name, sets in (("successor", compact), ("action_costs", full)):
+        library = OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
+        executor = OptionExecutor(library, frames)
+        actions[name] = executor.act(state, tile, goal)
+        out[f"{name}_car_steps_per_s"] = best_rate(lambda ex=executor: ex.act(state, tile, goal), n, target_s, repeats)
+    out["same_actions"] = bool(torch.equal(actions["successor"], actions["action_costs"]))
+    out["ratio"] = out["successor_car_steps_per_s"] / out["action_costs_car_steps_per_s"]
+    return out
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -181,6 +232,14 @@ def markdown(results: dict[str, Any]) -> str:
               f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |",
               f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
               f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]
+    opts = results.get("options")
+    if opts is not None:
+        lines += ["", f"| OptionExecutor.act on m4, {opts['n']:,} cars, {opts['goals']} options | car-steps/s |",
+                  "|---|---:|",
+                  f"| successor values (the library's form) | {_fmt(opts['successor_car_steps_per_s'])} |",
+                  f"| action costs (format 2) | {_fmt(opts['action_costs_car_steps_per_s'])} |",
+                  f"| ratio successor / action costs (same actions: {opts['same_actions']}) | "
+                  f"{_fmt(opts['ratio'], 'x')} |"]
     if sim["compile_s"] is not None:
         lines += ["", f"torch.compile time (all shapes, before timing): {sim['compile_s']:.1f} s"]
     return "\n".join(lines)
@@ -197,6 +256,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--scalar-steps", type=int, default=None, help="steps of the scalar loop (default 3000)")
     parser.add_argument("--queries", type=int, default=None, help="interpolation queries (default 65536)")
     parser.add_argument("--target-s", type=float, default=None, help="seconds per timing (default 0.2)")
+    parser.add_argument("--option-cars", type=int, default=None, help="cars of the option benchmark (default 65536)")
+    parser.add_argument("--option-goals", type=int, default=25,
+                        help="options per tile type in the option benchmark (default %(default)s; its action-cost "
+                             "copy takes goals x 15 MB)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     return parser.parse_args(argv)
@@ -222,6 +285,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "scalar": scalar,
         "ratio": ratios(sim, scalar),
         "interpolation": bench_interpolation(queries, gen, target_s, repeats),
+        "options": bench_options(args.option_cars or (8192 if args.quick else 65536), args.option_goals, gen,
+                                 target_s, repeats),
     }
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")

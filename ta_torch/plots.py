@@ -183,25 +183,31 @@ def save_figures(track: Track, trajectories: dict[str, dict], out_dir: Path | st
 
 
 def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
-    """The coarseness sweep: HRL lap steps and learning time against the number of goal sets, saved as PNG.
+    """The coarseness sweep: HRL lap steps, learning time and size on disk against the number of goal sets, flat goal
+    grids and airports hierarchies as two series, saved as PNG.
 
     Args:
         rows: one dict per partition with ``goal_sets``, ``hrl_steps`` (None: not finished), ``flat_steps``
-            (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; an optional ``partition``
-            name labels each point.
+            (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; optional: ``partition`` (a
+            label), ``hierarchy`` (``"flat"`` or ``"airports"``), ``library_bytes`` and ``model_bytes``.
         path: the PNG to write.
     """
     rows = sorted((r for r in rows if r.get("goal_sets")), key=lambda r: r["goal_sets"])
-    fig = Figure(figsize=(10, 4), dpi=110, layout="constrained")
+    fig = Figure(figsize=(14, 4), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
-    ax_steps, ax_time = fig.subplots(1, 2)
-    done = [r for r in rows if r["hrl_steps"] is not None]
-    ax_steps.plot([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done], "o-", color=LAP_COLOURS["hrl"],
-                  label="HRL lap")
-    for r in done:
-        if "partition" in r:
-            ax_steps.annotate(r["partition"], (r["goal_sets"], r["hrl_steps"]), textcoords="offset points",
-                              xytext=(4, 4), fontsize=7)
+    ax_steps, ax_time, ax_size = fig.subplots(1, 3)
+    series = [(h, [r for r in rows if r.get("hierarchy", "flat") == h]) for h in ("flat", "airports")]
+    styles = {"flat": ("o-", ""), "airports": ("s--", " (airports)")}
+    for hierarchy, group in series:
+        marker, suffix = styles[hierarchy]
+        done = [r for r in group if r["hrl_steps"] is not None]
+        if done:
+            ax_steps.plot([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done], marker,
+                          color=LAP_COLOURS["hrl"], label="HRL lap" + suffix)
+        for r in done:
+            if "partition" in r:
+                ax_steps.annotate(r["partition"].split("-")[0] + ("*" if suffix else ""), (r["goal_sets"], r["hrl_steps"]),
+                                  textcoords="offset points", xytext=(4, 4), fontsize=7)
     failed = [r for r in rows if r["hrl_steps"] is None]
     for r in failed:
         ax_steps.axvline(r["goal_sets"], color="tab:red", linestyle=":", linewidth=1)
@@ -215,23 +221,32 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
     ax_steps.set_ylabel("lap steps")
     ax_steps.set_title("lap length")
     ax_steps.legend(fontsize=8)
-    goal_sets = [r["goal_sets"] for r in rows]
-    ticks = sorted(set(goal_sets))
-    for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
-                               ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
-        pts = [(g, r[key]) for g, r in zip(goal_sets, rows, strict=True) if r.get(key) is not None and r[key] > 0]
-        if pts:
-            ax_time.plot([p[0] for p in pts], [p[1] for p in pts], "o-", color=colour, label=label)
-    ax_time.set_xscale("log")
+    for hierarchy, group in series:
+        marker, suffix = styles[hierarchy]
+        for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
+                                   ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
+            pts = [(r["goal_sets"], r[key]) for r in group if r.get(key) is not None and r[key] > 0]
+            if pts:
+                ax_time.plot([p[0] for p in pts], [p[1] for p in pts], marker, color=colour, label=label + suffix)
+        for key, label, colour in (("library_bytes", "option library", "tab:green"),
+                                   ("model_bytes", "option model", "tab:purple")):
+            pts = [(r["goal_sets"], r[key] / 1e6) for r in group if r.get(key)]
+            if pts:
+                ax_size.plot([p[0] for p in pts], [p[1] for p in pts], marker, color=colour, label=label + suffix)
     ax_time.set_yscale("log")
-    ax_time.set_xlabel("goal sets per region")
     ax_time.set_ylabel("CPU s")
     ax_time.set_title("learning time")
-    ax_time.legend(fontsize=8)
-    for ax in (ax_steps, ax_time):
+    ax_size.set_ylabel("MB on disk")
+    ax_size.set_title("size on disk")
+    ticks = sorted({r["goal_sets"] for r in rows})
+    for ax in (ax_steps, ax_time, ax_size):
+        ax.set_xscale("log")
+        ax.set_xlabel("goal sets per region")
         ax.set_xticks(ticks, [str(g) for g in ticks])
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, linewidth=0.3, alpha=0.5)
+        if ax is not ax_steps and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

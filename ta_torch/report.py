@@ -214,7 +214,7 @@ def tables_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
 
 
 def _partition_name(job: Job) -> str:
-    """``"5x5x4"``: from the HRL results, else from the job's config."""
+    """``"5x5x4"`` (or ``"5x5x4-airports-3x3x2-0.5m"``): from the HRL results, else from the job's config."""
     name = (job.stage("hrl") or {}).get("partition")
     if name:
         return name
@@ -223,10 +223,17 @@ def _partition_name(job: Job) -> str:
 
 
 def _goal_sets(job: Job) -> int | None:
-    try:
-        return math.prod(int(v) for v in _partition_name(job).split("x"))
-    except ValueError:
-        return None
+    """The goal sets per region (the fine ones of an airports hierarchy)."""
+    match = re.match(r"(\d+)x(\d+)x(\d+)", _partition_name(job))
+    return math.prod(int(v) for v in match.groups()) if match else None
+
+
+def _hierarchy(job: Job) -> str:
+    return "airports" if "airports" in _partition_name(job) else "flat"
+
+
+def _megabytes(value) -> tuple[str, object]:
+    return (NONE, "") if value is None else (f"{value / 1e6:.1f}", round(value / 1e6, 3))
 
 
 def coarseness_rows(jobs: list[Job], baselines: Baselines) -> list[dict]:
@@ -237,29 +244,35 @@ def coarseness_rows(jobs: list[Job], baselines: Baselines) -> list[dict]:
         if hrl is None:
             continue
         flat = baselines.for_job(job)
+        model_bytes = ((hrl or {}).get("option_model") or {}).get("bytes")
         rows.append({
             "job": job, "track": job.track, "partition": _partition_name(job), "goal_sets": _goal_sets(job),
+            "hierarchy": _hierarchy(job),
             "hrl": hrl, "hrl_steps": hrl["steps"] if hrl.get("finished") else None,
             "flat_steps": flat["steps"] if flat and flat.get("finished") else None,
             "library_cpu_s": _library(hrl).get("cpu_s"), "model_cpu_s": _model_cpu(hrl), "abstract_cpu_s": hrl["cpu_s"],
+            "library_bytes": _library(hrl).get("bytes"), "model_bytes": model_bytes,
             "regret": baselines.regret(job),
         })
-    return sorted(rows, key=lambda r: (r["goal_sets"] or 0, r["partition"]))
+    return sorted(rows, key=lambda r: (r["hierarchy"] != "flat", r["goal_sets"] or 0, r["partition"]))
 
 
 def coarseness_report(jobs: list[Job], baselines: Baselines) -> list[Table]:
     rows = coarseness_rows(jobs, baselines)
     tracks = sorted({r["track"] for r in rows})
-    table_rows = [[_plain(r["partition"]), _plain(r["goal_sets"]), _steps(r["hrl"]), _seconds(r["library_cpu_s"]),
-                   _seconds(r["model_cpu_s"]), _seconds(r["abstract_cpu_s"]), _percent(r["regret"]),
+    table_rows = [[_plain(r["partition"]), _plain(r["goal_sets"]), _plain(r["hierarchy"]), _steps(r["hrl"]),
+                   _seconds(r["library_cpu_s"]), _megabytes(r["library_bytes"]), _seconds(r["model_cpu_s"]),
+                   _megabytes(r["model_bytes"]), _seconds(r["abstract_cpu_s"]), _percent(r["regret"]),
                    _plain(r["flat_steps"]) if r["flat_steps"] is not None else (NONE, "")]
                   for r in rows]
     note = f"Track {', '.join(tracks)}. " + (_borrowed_note(jobs, baselines) if any(
         r["flat_steps"] is not None for r in rows) else "Regret needs a flat baseline of the same track: "
         "run with stages.flat=true, or pass --baseline.")
+    note += (" Library MB: the option library file; option model MB: the outcome tables of the track's contexts "
+             "(both on disk, 1 MB = 10^6 bytes).")
     return [Table("Coarseness of the termination-set partition",
-                  ["partition", "goal sets", "HRL steps", "library CPU s", "option model CPU s", "abstract CPU s",
-                   "regret", "flat steps"],
+                  ["partition", "goal sets", "hierarchy", "HRL steps", "library CPU s", "library MB",
+                   "option model CPU s", "option model MB", "abstract CPU s", "regret", "flat steps"],
                   table_rows, "coarseness.csv", note)]
 
 

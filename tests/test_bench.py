@@ -14,10 +14,10 @@ from ta_torch.track import make_track
 def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
-            "--target-s", "0.001", "--out", str(out)]
+            "--target-s", "0.001", "--option-cars", "256", "--option-goals", "2", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "options"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -32,8 +32,12 @@ def test_bench_quick_smoke(tmp_path, capsys):
                 "ratio"):
         assert interp[key] > 0
     assert interp["max_abs_diff"] < 1e-4  # both read the same grid
+    opts = results["options"]
+    assert opts["n"] == 256 and opts["goals"] == 2 and opts["same_actions"] is True  # one policy, two forms
+    assert opts["successor_car_steps_per_s"] > 0 and opts["action_costs_car_steps_per_s"] > 0
     table = capsys.readouterr().out
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
+    assert "OptionExecutor.act on m4" in table
 
 
 def test_sample_cars_are_inside_their_tiles():

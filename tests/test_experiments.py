@@ -21,6 +21,7 @@ import ta_torch.app
 import ta_torch.memory
 from ta_torch.app import plan
 from ta_torch.callbacks import LibraryWarmup, SweepReport, swept_keys
+from ta_torch.partition import Airports, Partition
 from ta_torch.report import load_jobs, main, write_report
 from ta_torch.track import STANDARD_TRACKS
 
@@ -92,12 +93,16 @@ def test_paper_tables_sweeps_m1_to_m4_with_the_papers_setup(compose):
 
 def test_coarseness_partitions_and_overrides(compose):
     cfg = compose(["+experiment=coarseness"])
-    assert cfg.track.name == "m4" and cfg.hydra.sweeper.params.partition == "single,c3,paper,c7"
+    assert cfg.track.name == "m4"
+    assert cfg.hydra.sweeper.params.partition == "single,c3,paper,c7,airports,airports_c7"
     cells = []
-    for choice in ("single", "c3", "paper", "c7"):
+    for choice in ("single", "c3", "paper", "c7", "airports", "airports_c7"):
         part = compose(["+experiment=coarseness", f"partition={choice}"], hydra_config=False).partition
         cells.append((part.n_u, part.n_h, part.n_v))
-    assert cells == [(1, 1, 1), (3, 3, 2), (5, 5, 4), (7, 7, 4)]
+        if choice.startswith("airports"):
+            made = instantiate(part)
+            assert isinstance(made, Airports) and made.coarse() == Partition(3, 3, 2) and made.band == 0.5
+    assert cells == [(1, 1, 1), (3, 3, 2), (5, 5, 4), (7, 7, 4), (5, 5, 4), (7, 7, 4)]
     assert compose(["+experiment=coarseness", "track=m2"]).track.name == "m2"  # the command line wins
     custom = compose(["+experiment=coarseness", "partition=single", "partition.n_u=2", "partition.n_v=3"])
     assert (custom.partition.n_u, custom.partition.n_h, custom.partition.n_v) == (2, 1, 3)
@@ -171,7 +176,7 @@ def test_transfer_experiment_sweep_learns_one_library_and_reports_itself(tmp_pat
 
 # ---- the report on hand-written results ----
 
-def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", **extra) -> None:
+def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", sizes=None, **extra) -> None:
     results = {"track": tiles, **extra, "config": {}}
     if flat is not None:
         results["flat"] = {"steps": flat[0], "finished": flat[0] is not None, "cpu_s": flat[1], "wall_s": flat[1]}
@@ -181,6 +186,9 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
                           "library": {"path": "lib.safetensors", "loaded": True, "cpu_s": hrl[2]}}
         if len(hrl) > 3:
             results["hrl"]["option_model"] = {"built": [], "loaded": ["SS"], "cpu_s": hrl[3]}
+        if sizes is not None:  # (library bytes, option model bytes)
+            results["hrl"]["library"]["bytes"] = sizes[0]
+            results["hrl"].setdefault("option_model", {"built": [], "loaded": ["SS"], "cpu_s": 1.0})["bytes"] = sizes[1]
     (folder / name).mkdir(parents=True)
     (folder / name / "results.json").write_text(json.dumps(results))
 
@@ -218,13 +226,19 @@ def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_pat
 
 def test_coarseness_report_sorts_by_goal_sets_and_plots(tmp_path):
     tiles = STANDARD_TRACKS["m4"]
-    for k, (part, steps) in enumerate([("7x7x4", 262), ("1x1x1", None), ("3x3x2", 280)]):
+    parts = [("7x7x4", 262), ("1x1x1", None), ("3x3x2", 280), ("5x5x4-airports-3x3x2-0.5m", 270)]
+    for k, (part, steps) in enumerate(parts):
         _job(tmp_path, f"{k}_partition={part}", tiles, flat=(211, 900.0), hrl=(steps, 1.0 + k, 10.0 * (k + 1)),
-             partition=part, regret=None if steps is None else (steps - 211) / steps)
+             partition=part, regret=None if steps is None else (steps - 211) / steps,
+             sizes=(int(1e6 * (k + 1)), int(2.5e5 * (k + 1))))
     main([str(tmp_path)])  # auto: the partitions differ -> coarseness
     rows = _csv(tmp_path / "coarseness.csv")
-    assert [(r["partition"], r["goal sets"], r["HRL steps"]) for r in rows] == [
-        ("1x1x1", "1", "not finished"), ("3x3x2", "18", "280"), ("7x7x4", "196", "262")]
+    assert [(r["partition"], r["goal sets"], r["hierarchy"], r["HRL steps"]) for r in rows] == [
+        ("1x1x1", "1", "flat", "not finished"), ("3x3x2", "18", "flat", "280"), ("7x7x4", "196", "flat", "262"),
+        ("5x5x4-airports-3x3x2-0.5m", "100", "airports", "270")]  # flat grids first, then the airports rows
+    assert [(r["library MB"], r["option model MB"]) for r in rows][-1] == ("4.0", "1.0")
+    assert "| 5x5x4-airports-3x3x2-0.5m | 100 | airports | 270 | 40.0 | 4.0 |" in (
+        tmp_path / "report_coarseness.md").read_text()
     assert (tmp_path / "coarseness.png").stat().st_size > 5_000
     assert "![coarseness](coarseness.png)" in (tmp_path / "report_coarseness.md").read_text()
 

@@ -93,6 +93,8 @@ def test_coarseness_figure_with_a_lap_not_finished(tmp_path):
     rows = [{"partition": "1x1x1", "goal_sets": 1, "hrl_steps": 30, "flat_steps": 20, "library_cpu_s": 2.0,
              "abstract_cpu_s": 0.1},
             {"partition": "3x3x2", "goal_sets": 18, "hrl_steps": None, "flat_steps": 20, "library_cpu_s": 20.0,
-             "abstract_cpu_s": 0.5}]
+             "abstract_cpu_s": 0.5, "library_bytes": 2e6, "model_bytes": 5e5},
+            {"partition": "5x5x4-airports-3x3x2-0.5m", "goal_sets": 100, "hierarchy": "airports", "hrl_steps": 25,
+             "flat_steps": 20, "library_cpu_s": 30.0, "abstract_cpu_s": 0.9, "library_bytes": 8e7, "model_bytes": 1e7}]
     coarseness_figure(rows, tmp_path / "c.png")
     assert _is_png(tmp_path / "c.png")

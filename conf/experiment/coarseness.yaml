@@ -1,6 +1,7 @@
 # @package _global_
-# Coarseness of the termination-set partition: 1x1x1, 3x3x2, 5x5x4 (the paper's) and 7x7x4 goal sets per region,
-# on one track (m4 unless track=... is given). Each partition learns its own option library.
+# Coarseness of the termination-set partition: 1x1x1, 3x3x2, 5x5x4 (the paper's) and 7x7x4 goal sets per region, and
+# 5x5x4 and 7x7x4 as airports hierarchies (conf/partition/airports*.yaml), on one track (m4 unless track=... is
+# given). Each partition learns its own option library; the report gives its learning time and its size on disk.
 #   ta-torch +experiment=coarseness                          (m4; report_coarseness.md, coarseness.csv/.png)
 #   ta-torch +experiment=coarseness track=m2
 #   ta-torch +experiment=coarseness partition=single partition.n_u=1,3,5 partition.n_h=3 partition.n_v=1,4
@@ -33,7 +34,8 @@ hydra:
     dir: outputs/multirun/coarseness/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
     params:
-      partition: single,c3,paper,c7   # conf/partition/*.yaml: 1, 18, 100 and 196 goal sets
+      # conf/partition/*.yaml: 1, 18, 100 and 196 goal sets, and 100 and 196 as airports hierarchies
+      partition: single,c3,paper,c7,airports,airports_c7
   callbacks:
     report:
       _target_: ta_torch.callbacks.SweepReport

@@ -106,23 +106,23 @@ def grid_shape(domain) -> tuple[int, int]:
 
 
 def _first_min(c0: torch.Tensor, c1: torch.Tensor, c2: torch.Tensor):
-    """Elementwise minimum of three candidates and one-hot indicators ``(f0, f1, f2)`` (float 0 or 1) of the first
-    candidate that reaches it.
+    """Elementwise minimum of three candidates, and ``(n0, n1)`` (float 0 or 1): 1 where ``c0`` (``c1``) is above the
+    minimum. The first candidate that reaches the minimum is ``c0`` where ``n0 = 0``, else ``c1`` where ``n1 = 0``,
+    else ``c2`` (``_select``).
 
-    Float arithmetic only: comparisons and ``where`` on CPU run many times slower than ``minimum`` and products, and
+    Float arithmetic only: comparisons and ``where`` on CPU run many times slower than ``minimum`` and ``sign``, and
     ``sign(c - low)`` is 1 exactly where ``c`` is above the minimum, 0 where it reaches it.
     """
     low = torch.minimum(c0, c1)
     torch.minimum(low, c2, out=low)
-    n0 = torch.sub(c0, low).sign_()
-    n1 = torch.sub(c1, low).sign_()
-    f2 = n0 * n1
-    return low, torch.rsub(n0, 1.0), n0.sub_(f2), f2
+    return low, torch.sub(c0, low).sign_(), torch.sub(c1, low).sign_()
 
 
-def _select(f, x0, x1, x2, out: torch.Tensor | None = None) -> torch.Tensor:
-    """``x_k`` where ``f_k`` is 1 (exactly one is, the others 0): a sum of one value and exact zeros (tensors)."""
-    return torch.mul(f[0], x0, out=out).addcmul_(f[1], x1).addcmul_(f[2], x2)
+def _select(n, x0, x1, x2, out: torch.Tensor | None = None) -> torch.Tensor:
+    """The candidate ``_first_min`` chose: ``lerp`` with a weight of exactly 0 or 1 gives one end exactly (torch's
+    ``lerp`` computes ``end - (end - start) * (1 - w)`` for ``w >= 0.5``)."""
+    inner = torch.lerp(x1, x2, n[1])
+    return torch.lerp(x0, inner, n[0], out=out) if out is not None else torch.lerp(x0, inner, n[0])
 
 
 def _turns(x: torch.Tensor, mirrored: bool) -> tuple[torch.Tensor, torch.Tensor]:
@@ -145,8 +145,10 @@ class _Speeds:
         return [u.index_select(2, self.maps[0]), u, u.index_select(2, self.maps[2])]  # j = 1 keeps the speed
 
 
-def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirrored: bool = False) -> torch.Tensor:
-    """Backups of every node at ``P`` positions from their successor values ``u (P, H, S, W)``: ``(P, H, S, W)``.
+def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirrored: bool = False,
+              out: torch.Tensor | None = None) -> torch.Tensor:
+    """Backups of every node at ``P`` positions from their successor values ``u (P, H, S, W)``: ``(P, H, S, W)``
+    (into ``out`` if given).
 
     The policy's cost is ``min_a (1 + u[row(a)]) - pref[a]`` plus the preference of the chosen action (the first in
     action order among exact ties, as ``torch.min``); the true cost is ``1 + u_true[row(a*)]``.
@@ -157,18 +159,33 @@ def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirro
     q[0][:, :, 0] = BANNED
     q[1][:, :, 0] = BANNED
     # both tables at once, (2, P, H, S, G): the turns' preferences (i = 0, 2) and straight on's (i = 1)
-    low, *f1 = _first_min(*(q[j] - _PREFS[j] for j in range(3)))
-    p = torch.mul(f1[0], _PREFS[0]).addcmul_(f1[1], _PREFS[1]).addcmul_(f1[2], _PREFS[2])
+    low, *n1 = _first_min(*(q[j] - _PREFS[j] for j in range(3)))
+    p = _select(n1, *_pref_planes(low.shape))
     side, mid, side_p, mid_p = low[0], low[1], p[0], p[1]
     # the heading change i: 0 turns right, 1 keeps the heading, 2 turns left
     right, left = _turns(side, mirrored)
-    low, *f = _first_min(right, mid, left)
-    out = torch.empty(*u.shape[:-1], 2 * g if true_values else g)
-    torch.add(low, _select(f, *_ordered(side_p, mid_p, mirrored)), out=out[..., :g])
+    low, *n2 = _first_min(right, mid, left)
+    if out is None:
+        out = torch.empty(*u.shape[:-1], 2 * g if true_values else g)
+    torch.add(low, _select(n2, *_ordered(side_p, mid_p, mirrored)), out=out[..., :g])
     if true_values:
-        tv = _select(f1, *speeds.candidates(u[..., g:]))  # (2, P, H, S, G): the true cost at each table's choice
-        _select(f, *_ordered(tv[0], tv[1], mirrored), out=out[..., g:]).add_(_ONE)
+        tv = _select(n1, *speeds.candidates(u[..., g:]))  # (2, P, H, S, G): the true cost at each table's choice
+        _select(n2, *_ordered(tv[0], tv[1], mirrored), out=out[..., g:]).add_(_ONE)
     return out
+
+
+_PLANES: dict[tuple[int, ...], tuple[torch.Tensor, ...]] = {}
+
+
+def _pref_planes(shape: tuple[int, ...]) -> tuple[torch.Tensor, ...]:
+    """The three speed changes' preferences of both tables, as full tensors of ``shape`` (``lerp`` reads them fast)."""
+    planes = _PLANES.get(tuple(shape))
+    if planes is None:
+        planes = tuple(p.expand(shape).contiguous() for p in _PREFS)
+        if len(_PLANES) > 8:
+            _PLANES.clear()
+        _PLANES[tuple(shape)] = planes
+    return planes
 
 
 def _ordered(side: torch.Tensor, mid: torch.Tensor, mirrored: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -206,17 +223,19 @@ class FixedActions:
 
 
 class _Group:
-    """A few positions of a chunk: their nodes' successor rows, and which of the nodes the chunk updates."""
+    """A few positions of a chunk: which of their nodes the chunk updates, and what fixed actions they take."""
 
-    def __init__(self, pos: torch.Tensor, rows: Rows, where: torch.Tensor, hs: int, ncols: int,
-                 members: torch.Tensor, fixed: FixedActions | None, n_h: int, n_s: int, mirrored: bool,
-                 true_values: bool):
+    def __init__(self, pos: torch.Tensor, hs: int, members: torch.Tensor, fixed: FixedActions | None, n_h: int,
+                 n_s: int, mirrored: bool, true_values: bool):
         self.n_pos = len(pos)
         nodes = (pos[:, None] * hs + torch.arange(hs)[None, :]).reshape(-1)
-        self.csr = rows.take(where[nodes]).csr(ncols)
+        self.rows = nodes
         keep = members[nodes]
         self.take = None if bool(keep.all()) else keep.nonzero().flatten()  # the chunk's nodes among them
         self.nodes = nodes if self.take is None else nodes[self.take]
+        first, last = int(self.nodes[0]), int(self.nodes[-1])
+        contiguous = last - first + 1 == len(self.nodes) and bool((self.nodes.diff() == 1).all())
+        self.span = (first, last + 1) if contiguous else None  # the nodes as one slice of the value table
         self.follow, self.follow_mask = None, None
         if fixed is not None:
             follow = fixed.positions[pos]
@@ -226,7 +245,8 @@ class _Group:
 
 
 class _Chunk:
-    """The nodes of one Gauss-Seidel chunk, in groups of a few positions."""
+    """The nodes of one Gauss-Seidel chunk, in groups of a few positions, and the successor rows of its positions
+    (one sparse product a sweep gives them all; each group then reads its own slab of it)."""
 
     def __init__(self, nodes: torch.Tensor, rows: Rows, where: torch.Tensor, hs: int, ncols: int, group: int,
                  fixed: FixedActions | None, mirrored: bool, n_h: int, n_s: int, true_values: bool):
@@ -234,8 +254,9 @@ class _Chunk:
         pos = torch.unique_consecutive(torch.div(nodes, hs, rounding_mode="floor"))
         members = torch.zeros(len(where), dtype=torch.bool)
         members[nodes] = True
-        self.groups = [_Group(pos[s:s + group], rows, where, hs, ncols, members, fixed, n_h, n_s, mirrored,
-                              true_values) for s in range(0, len(pos), group)]
+        self.groups = [_Group(pos[s:s + group], hs, members, fixed, n_h, n_s, mirrored, true_values)
+                       for s in range(0, len(pos), group)]
+        self.csr = rows.take(where[torch.cat([gr.rows for gr in self.groups])]).csr(ncols)
         self.order = torch.cat([gr.nodes for gr in self.groups])  # the chunk's nodes in group order
 
 
@@ -247,21 +268,23 @@ class _Moves:
         self.threshold = torch.tensor(1.0 - tol, dtype=torch.float32)  # compared in float32, as a tensor >= float
         self.g = g
         self.delta, self.delta_policy, self.rising = 0.0, 0.0, 0
-        self.ups: list[tuple[torch.Tensor, torch.Tensor]] = []  # (nodes, rising entries) of the groups with any
+        self.ups: list[tuple[torch.Tensor, torch.Tensor]] = []  # (nodes, rising entries) of the chunks with any
 
-    def add(self, nodes: torch.Tensor, moved: torch.Tensor) -> None:
-        g = self.g
-        if float(moved.amax()) < float(self.threshold):  # the common case: nothing rose a whole step
-            size = moved.abs()
-            self.delta = max(self.delta, float(size.amax()))
-            self.delta_policy = max(self.delta_policy, float(size[:, :g].amax()))
+    def add_chunk(self, nodes: torch.Tensor, extremes: torch.Tensor, new: torch.Tensor, old) -> None:
+        """A chunk's moves: ``extremes (k, 4)`` the least and largest move of every group, of all values and of the
+        policy's; ``new`` its new values and ``old()`` its old ones (read only when some value rose a whole step)."""
+        low, high = extremes.amin(0), extremes.amax(0)
+        if float(high[1]) < float(self.threshold):  # the common case: nothing rose a whole step
+            self.delta = max(self.delta, float(high[1]), -float(low[0]))
+            self.delta_policy = max(self.delta_policy, float(high[3]), -float(low[2]))
             return
+        moved = new - old()
         # 1 where moved >= threshold (the sign of a float32 difference is exact), else 0: float ops only
         up = torch.sub(moved, self.threshold).sign_().add_(1.0).clamp_(max=1.0)
         self.rising += int(up.amax(1).sum())
         size = moved.abs_().mul_(up.neg().add_(1.0))  # rising entries count as 0
         self.delta = max(self.delta, float(size.amax()))
-        self.delta_policy = max(self.delta_policy, float(size[:, :g].amax()))
+        self.delta_policy = max(self.delta_policy, float(size[:, :self.g].amax()))
         self.ups.append((nodes, up))
 
 
@@ -270,22 +293,34 @@ def _sweep_chunk(chunk: _Chunk, values: torch.Tensor, g: int, hs: tuple[int, int
     """Back up a chunk's nodes from the current ``values`` (synchronous within the chunk), then write them."""
     n_h, n_s = hs
     width = values.shape[1]
-    out = []
-    for gr in chunk.groups:
-        u = gr.csr @ values
-        v = None
+    new = torch.empty(len(chunk.order), width)
+    extremes = torch.empty(len(chunk.groups), 4)  # per group: min and max move, of all values and of the policy's
+    successor = chunk.csr @ values  # (rows of the chunk's positions, W)
+    at, row = 0, 0
+    for k, gr in enumerate(chunk.groups):
+        rows = gr.n_pos * n_h * n_s
+        u = successor[row:row + rows]
+        row += rows
+        direct = gr.follow is None and gr.take is None
+        v = new[at:at + rows] if direct else torch.empty(rows, width)
         if gr.follow is None or gr.follow_mask is not None:
-            v = _optimize(u.view(gr.n_pos, n_h, n_s, width), g, speeds, true_values, chunk.mirrored)
-            v = v.view(-1, width)
+            _optimize(u.view(gr.n_pos, n_h, n_s, width), g, speeds, true_values, chunk.mirrored,
+                      out=v.view(gr.n_pos, n_h, n_s, width))
         if gr.follow is not None:
             fixed = gr.follow(u)
-            v = fixed if v is None else fixed.mul_(gr.follow_mask).addcmul_(v, 1.0 - gr.follow_mask)  # mask is 0/1
+            v = fixed if gr.follow_mask is None else fixed.mul_(gr.follow_mask).addcmul_(v, 1.0 - gr.follow_mask)
         if gr.take is not None:
             v = v.index_select(0, gr.take)
-        v = v.clamp_(max=cap)
-        moves.add(gr.nodes, v - values.index_select(0, gr.nodes))
-        out.append(v)
-    values.index_copy_(0, chunk.order, torch.cat(out))
+        n = len(gr.nodes)
+        target = new[at:at + n]
+        torch.clamp(v, max=cap, out=target)
+        old = values[gr.span[0]:gr.span[1]] if gr.span is not None else values.index_select(0, gr.nodes)
+        moved = target - old
+        torch.aminmax(moved, out=(extremes[k, 0], extremes[k, 1]))
+        torch.aminmax(moved[:, :g], out=(extremes[k, 2], extremes[k, 3]))
+        at += n
+    moves.add_chunk(chunk.order, extremes, new, lambda: values.index_select(0, chunk.order))
+    values.index_copy_(0, chunk.order, new)
 
 
 class _GoalFree:
