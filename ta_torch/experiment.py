@@ -188,9 +188,13 @@ def obtain_option_model(p: Plan, library, contexts=None):
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, loaded = obtain_library(p, board, reuse, checkpoint)
     model, model_info = obtain_option_model(p, library)
-    # the tables the track's tiles use, read (checked, decompressed) before the abstract stage is timed
-    _, read_times = _timed(lambda: library.read(track_kinds(p.track.tiles)))
+    # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
+    # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards,
+    # once the DP's outcome tables are freed: the two never need to be in memory at once)
+    runs_options = p.abstract.model_settings is None
+    _, read_times = _timed(lambda: library.read(track_kinds(p.track.tiles), None if runs_options else ("v_true",)))
     result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
+    del model  # the outcome tables and their onward values are not needed for the lap: free them first
     _check_finite("abstract", result.policy.completion)
     controller = HRLController(result.policy, p.abstract.option_step_limit)
     lap = drive(p.track, controller, "hrl", p.max_steps)

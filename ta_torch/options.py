@@ -88,17 +88,13 @@ class Table:
 
 
 class _SuccessorTable:
-    """Greedy action costs from successor values ``U (R, G)``.
-
-    Built once per table: the costs of the successor states themselves, ``min(1 + U, cap)`` (what an action reaching
-    them costs, the numbers the action costs held), and per node and action the flat index of its successor's row
-    in them (``row * G``; the cap row for actions a stopped car may not take and nodes the table does not hold).
-    """
+    """Greedy action costs from successor values ``U (R, G)``: per node and action, the flat index of its successor's
+    row in ``U`` (``row * G``; the cap row for actions a stopped car may not take and for nodes the table does not
+    hold). An action's cost is ``min(1 + U, cap)``: the number the action costs held."""
 
     def __init__(self, grid: UniformGrid, table: Table):
-        values = table.padded
-        self.g = values.shape[1]
-        self.costs_of = values.add(1.0).clamp_(max=CAP)  # (R + 1, G): the cap row stays CAP
+        self.table = table
+        self.g = table.shape[1]
         rows = table.row_of(grid.n_nodes + 1)
         succ = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
         held = torch.zeros(grid.n_nodes, dtype=torch.bool)
@@ -110,7 +106,9 @@ class _SuccessorTable:
         """``(N, 9)`` interpolated action costs of cars with corners ``(N, C)`` following goals ``goal (N,)``."""
         n, c = corners.index.shape
         index = self.action_index.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
-        q = self.costs_of.view(-1).index_select(0, index.add_(goal.view(n, 1, 1)).view(-1)).view(n, c, N_ACTIONS)
+        values = self.table.padded.view(-1)
+        q = values.index_select(0, index.add_(goal.view(n, 1, 1)).view(-1)).view(n, c, N_ACTIONS)
+        q = q.add_(1.0).clamp_(max=CAP)
         return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
 
 
@@ -270,11 +268,13 @@ class OptionLibrary:
     def n_goals(self) -> int:
         return self.partition.n_cells
 
-    def read(self, kinds=TILE_KINDS) -> None:
-        """Read (and check and decompress) now every table of the option sets of ``kinds`` not read yet."""
+    def read(self, kinds=TILE_KINDS, names: tuple[str, ...] | None = None) -> None:
+        """Read (and check and decompress) now the tables of the option sets of ``kinds`` not read yet: all of them,
+        or those ``names`` (``"v_true"``: the true costs alone)."""
         for kind in kinds:
-            for table in self.sets[kind].tables().values():
-                table.padded  # noqa: B018 - reading it is the point
+            for name, table in self.sets[kind].tables().items():
+                if names is None or name in names:
+                    table.padded  # noqa: B018 - reading it is the point
 
 
 def track_kinds(tiles: str) -> tuple[str, ...]:

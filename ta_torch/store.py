@@ -33,6 +33,7 @@ import math
 import os
 import sys
 import time
+import warnings
 import weakref
 import zlib
 from collections.abc import Iterable
@@ -242,23 +243,23 @@ def encode(tensors: dict[str, torch.Tensor], workers: int = 1) -> dict[str, tupl
     return out
 
 
-def _decode(blob: memoryview, enc: Encoding, out: torch.Tensor | None = None) -> torch.Tensor:
-    """The tensor a compressed blob holds (planes decompressed one at a time, straight into place, into ``out`` if
-    given)."""
+def _decode_planes(planes, enc: Encoding, out: torch.Tensor | None = None) -> torch.Tensor:
+    """The tensor of a compressed blob whose planes ``planes`` yields as ``(stored bytes, compressed)``, one at a time,
+    decompressed straight into place (into ``out`` if given): at most one plane is held besides the tensor."""
     if out is None:
         out = torch.empty(enc.shape, dtype=_CODE_DTYPES[enc.dtype])
     n = out.numel()
     width = len(enc.planes)
     target = out.view(-1).view(torch.uint8).view(n, width) if n else None
-    at = 0
-    for p, (length, compressed) in enumerate(enc.planes):
-        data = blob[at:at + length]
-        at += length
-        plane = zlib.decompress(data) if compressed else bytes(data)
+    for p, (data, compressed) in enumerate(planes):
+        plane = zlib.decompress(data) if compressed else data
         if len(plane) != n:
             raise zlib.error(f"plane {p} holds {len(plane)} bytes, not {n}")
         if n:
-            target[:, p] = torch.frombuffer(bytearray(plane), dtype=torch.uint8)
+            with warnings.catch_warnings():  # read-only bytes: only read here
+                warnings.simplefilter("ignore", UserWarning)
+                target[:, p] = torch.frombuffer(plane, dtype=torch.uint8)
+        del plane, data
     return out
 
 
@@ -480,6 +481,17 @@ class Reader:
             done += got
         return buf[:done]
 
+    def _count(self, name: str, got: int, wanted: int) -> None:
+        self.bytes_read[name] = self.bytes_read.get(name, 0) + got
+        if got != wanted:
+            raise self.kind.fail(self.header.path, f"is truncated or corrupted: tensor {name} is cut short")
+
+    def _check_digest(self, name: str, digest) -> None:
+        """Refuse tensor ``name`` unless ``digest`` (of all its stored bytes) matches its checksum."""
+        if digest.hexdigest() != self.header.checksums[name]:
+            raise self.kind.fail(self.header.path, f"is corrupted: tensor {name} does not match its checksum (its "
+                                                   "bytes changed after it was written)")
+
     def check(self, expected: dict[str, tuple[tuple[int, ...], torch.dtype]]) -> None:
         """Refuse the file unless it holds tensors of these shapes and dtypes (decoded ones for compressed tensors);
         reads nothing."""
@@ -506,24 +518,41 @@ class Reader:
         if out is not None and (tuple(out.shape) != shape or DTYPE_CODES.get(out.dtype) != code
                                 or not out.is_contiguous()):
             raise ValueError(f"store.Reader.tensor: out must be a contiguous {_describe(code, shape)} tensor")
+        start = header.data_start + entry.start
+        digest = hashlib.sha256()
         if enc is None:
             if out is None:
                 out = torch.empty(entry.shape, dtype=_CODE_DTYPES.get(entry.dtype, torch.uint8))
             view = memoryview(out.view(-1).view(torch.uint8).numpy()) if out.numel() else memoryview(bytearray())
-            data = self._pread(header.data_start + entry.start, length, view)
+            data = self._pread(start, length, view)
+            self._count(name, len(data), length)
+            digest.update(data)
+            self._check_digest(name, digest)
         else:
-            data = self._pread(header.data_start + entry.start, length)
-        self.bytes_read[name] = self.bytes_read.get(name, 0) + len(data)
-        if len(data) != length:
-            raise self.kind.fail(path, f"is truncated or corrupted: tensor {name} is cut short")
-        if hashlib.sha256(data).hexdigest() != header.checksums[name]:
-            raise self.kind.fail(path, f"is corrupted: tensor {name} does not match its checksum (its bytes changed "
-                                       "after it was written)")
-        if enc is not None:
+            # plane by plane: read, hash and decompress one plane at a time (the stored bytes are checked once all
+            # are hashed; a plane that does not decompress is reported as what it is, a damaged file)
+            read = [0]  # planes read so far
+
+            def planes():
+                at = start
+                for size, compressed in enc.planes:
+                    data = self._pread(at, size)
+                    self._count(name, len(data), size)
+                    digest.update(data)
+                    at += size
+                    read[0] += 1
+                    yield data, compressed
+
             try:
-                out = _decode(data, enc, out)
+                out = _decode_planes(planes(), enc, out)
             except zlib.error as err:
+                at = start + sum(size for size, _ in enc.planes[:read[0]])
+                for size, _ in enc.planes[read[0]:]:  # hash the rest: a damaged file reads as one
+                    digest.update(self._pread(at, size))
+                    at += size
+                self._check_digest(name, digest)
                 raise self.kind.fail(path, f"is corrupted: tensor {name} does not decompress ({err})") from None
+            self._check_digest(name, digest)
         if finite and out.is_floating_point() and not bool(torch.isfinite(out).all()):
             raise self.kind.fail(path, f"is unusable: tensor {name} holds NaN or infinite values")
         return out

@@ -466,3 +466,49 @@ def test_the_command_line(libraries):
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(
         Path(__file__).parents[1])}).stdout
     assert out.count("would remove") == len(PRUNED) and libraries["earlier model"].exists()
+
+
+# --- compressed tensors -------------------------------------------------------------------------------------------
+
+
+def test_compressed_tensors_round_trip_bit_for_bit_and_keep_their_content_checksums(tmp_path):
+    smooth = torch.arange(20_000, dtype=torch.float32).view(200, 100) / 7  # compressible, like value tables
+    tensors = {**TENSORS, "smooth": smooth, "noise": torch.rand(500, generator=torch.Generator().manual_seed(0))}
+    path = tmp_path / "c.safetensors"
+    store.write(path, KIND, tensors, {"note": "x"}, compress=["smooth", "noise", "f64", "mask", "index", "empty"],
+                workers=2)
+    header, back = store.read(path, KIND, {"smooth": ((200, 100), torch.float32)})
+    assert all(torch.equal(back[k], v) and back[k].dtype == v.dtype for k, v in tensors.items())
+    assert header.stored_as("smooth") == ("F32", (200, 100)) and header.tensors["smooth"].dtype == "U8"
+    assert header.nbytes("smooth") < smooth.numel() * 4 / 2  # the byte planes of smooth values compress
+    assert store.content_checksums(header) == store.checksums(tensors)  # what the tensors hold, not how stored
+    assert header.checksums["smooth"] != store.content_checksums(header)["smooth"]
+    with pytest.raises(store.StoreError, match=r"tensor smooth should be float32 \(100, 200\), got float32 \(200, 100\)"):
+        store.read(path, KIND, {"smooth": ((100, 200), torch.float32)})
+
+
+@pytest.mark.parametrize("damage", ["not json", "unknown tensor", "short planes", "codec"])
+def test_bad_encodings_metadata_is_refused(tmp_path, damage):
+    path = tmp_path / "c.safetensors"
+    store.write(path, KIND, {"x": torch.arange(1000.0)}, {"note": "x"}, compress=["x"])
+    encodings = json.loads(store.parse_header(path, KIND).metadata["encodings"])
+    if damage == "not json":
+        value = "{nope"
+    elif damage == "unknown tensor":
+        value = json.dumps({**encodings, "ghost": encodings["x"]})
+    elif damage == "short planes":
+        encodings["x"]["planes"][0][0] -= 1
+        value = json.dumps(encodings)
+    else:
+        encodings["x"]["codec"] = "lz4"
+        value = json.dumps(encodings)
+    resave(path, encodings=value)
+    refused(path, r"is corrupted: its encodings metadata does not describe")
+
+
+def test_a_reader_refuses_a_file_rewritten_since_its_header_was_read(tmp_path):
+    path = written(tmp_path)
+    header = store.read_header(path, KIND)
+    store.write(path, KIND, {**TENSORS, "f32": TENSORS["f32"] + 1}, {"note": "rewritten"})
+    with pytest.raises(store.StoreError, match=r"changed while it was being read"):
+        store.Reader(header, KIND)
