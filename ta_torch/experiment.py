@@ -206,7 +206,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "abstract": {**p.abstract.describe(), **result.stats},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
-                    "read_cpu_s": read_times["cpu_s"], "stats": library.stats},
+                    "read": read_times, "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
     }

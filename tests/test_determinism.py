@@ -26,7 +26,8 @@ LEARNERS = {
     "qlearning": ["low_level=qlearning", "low_level.n_cars=128", "low_level.n_steps=200"],
     "value_iteration": ["low_level=value_iteration", "low_level.max_sweeps=60"],
 }
-VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir"}  # timings (and their ratio) and where files went
+# timings (and their ratio), where files went, and the files' sizes (their metadata record the timings)
+VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes"}
 
 
 @pytest.fixture(autouse=True)
