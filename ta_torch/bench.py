@@ -14,6 +14,10 @@ Measures, in one run and on one machine:
    ``gymnasium.vector.SyncVectorEnv`` over as many single environments (``vectorization_mode="sync"``).
 6. transitions per second of Q-learning's all-goal update on the straight option domain, for both TD targets
    (``bench_qlearning``; section ``qlearning``).
+7. option execution (``OptionExecutor.act``: the executor Algorithm 1's cars call every step) on m4, car-steps per
+   second, with option sets that store successor values (the library's form: 9 successor values read per corner)
+   against the same options stored as action costs (``OptionSet.from_q``, the format-2 form), which choose the same
+   actions (section ``options``).
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints Markdown tables
 and writes JSON (``--out``, default ``bench.json``). ``--only`` runs some sections (default: all of them).
@@ -42,7 +46,7 @@ SIZES = (1, 1024, 65536, 262144)
 QUICK_SIZES = (1, 1024, 16384)
 RATIO_N = 65536
 ENVS_N = 1024
-SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning")
+SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning", "options")
 
 
 def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -255,6 +259,53 @@ def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
     return {"domain": f"straight option domain, {partition.name}, grid {spacing.dx} m", "results": rows}
 
 
+def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
+    """``OptionExecutor.act`` of ``n`` cars spread over m4 following random options, on random successor values at the
+    SPEC grid's live nodes, against the same options as action costs."""
+    from ta_torch.domain import GridSpacing, live_nodes
+    from ta_torch.frames import TrackFrames
+    from ta_torch.learners.value_iteration import BANNED, successor_rows
+    from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table
+    from ta_torch.partition import Partition, PseudoReward
+
+    spacing = GridSpacing()
+    partition = Partition(goals, 1, 1)
+    compact, full = {}, {}
+    for kind in ("S", "L"):
+        grid = spacing.tile_grid(kind == "L")
+        live = live_nodes(grid, kind == "L")
+        succ = torch.rand(len(live), goals, generator=gen) * 50
+        true = torch.rand(len(live), goals, generator=gen) * 50
+        compact[kind] = OptionSet(kind, grid, SuccessorPolicy(grid, Table(live, succ, (goals,))),
+                                  Table(live, true, (goals,)))
+        # the same options as action costs at every node (what format 2 stored)
+        full_succ = torch.full((grid.n_nodes, goals), 1e4)
+        full_succ[live] = succ
+        rows = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
+        ext = torch.cat([full_succ, torch.full((1, goals), BANNED)])
+        action_costs = ext[rows].add_(1.0).clamp_(max=1e4).permute(2, 0, 1)
+        dead = torch.ones(grid.n_nodes, dtype=torch.bool)
+        dead[live] = False
+        action_costs[:, dead] = 1e4
+        full_true = torch.full((goals, grid.n_nodes), 1e4)
+        full_true[:, live] = true.t()
+        full[kind] = OptionSet.from_q(kind, action_costs, full_true, grid)
+    track = standard_track("m4")
+    frames = TrackFrames(track)
+    state, tile = sample_cars(track, n, gen)
+    goal = torch.randint(0, goals, (n,), generator=gen)
+    out: dict[str, Any] = {"n": n, "goals": goals}
+    actions = {}
+    for name, sets in (("successor", compact), ("action_costs", full)):
+        library = OptionLibrary(spacing, partition, PseudoReward(), {"name": "random"}, sets)
+        executor = OptionExecutor(library, frames)
+        actions[name] = executor.act(state, tile, goal)
+        out[f"{name}_car_steps_per_s"] = best_rate(lambda ex=executor: ex.act(state, tile, goal), n, target_s, repeats)
+    out["same_actions"] = bool(torch.equal(actions["successor"], actions["action_costs"]))
+    out["ratio"] = out["successor_car_steps_per_s"] / out["action_costs_car_steps_per_s"]
+    return out
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -319,6 +370,13 @@ def markdown(results: dict[str, Any]) -> str:
             lines.append(f"| bootstrap={row['bootstrap']}, starts={row['starts']} | {row['goals']} "
                          f"| {_fmt(row['transitions_per_s'])} |")
         parts.append("\n".join(lines))
+    opts = results.get("options")
+    if opts is not None:
+        parts.append("\n".join([
+            f"| OptionExecutor.act on m4, {opts['n']:,} cars, {opts['goals']} options | car-steps/s |", "|---|---:|",
+            f"| successor values (the library's form) | {_fmt(opts['successor_car_steps_per_s'])} |",
+            f"| action costs (format 2) | {_fmt(opts['action_costs_car_steps_per_s'])} |",
+            f"| ratio successor / action costs (same actions: {opts['same_actions']}) | {_fmt(opts['ratio'], 'x')} |"]))
     if results.get("sim", {}).get("compile_s") is not None:
         parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
     return "\n\n".join(parts)
@@ -340,6 +398,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         help=f"comma-separated sections to run, of {','.join(SECTIONS)} (default: all)")
     parser.add_argument("--ql-steps", type=int, default=None,
                         help="batched steps of the Q-learning rows (default 200)")
+    parser.add_argument("--option-cars", type=int, default=None, help="cars of the option benchmark (default 65536)")
+    parser.add_argument("--option-goals", type=int, default=25,
+                        help="options per tile type in the option benchmark (default %(default)s; its action-cost "
+                             "copy takes goals x 15 MB)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's own)")
     parser.add_argument("--algorithm1", action=argparse.BooleanOptionalAction, default=True,
@@ -390,6 +452,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if "qlearning" in args.only:
         ql_steps = args.ql_steps or (20 if args.quick else 200)
         results["qlearning"] = bench_qlearning(ql_steps, args.quick, args.seed)
+    if "options" in args.only:
+        results["options"] = bench_options(args.option_cars or (8192 if args.quick else 65536), args.option_goals, gen,
+                                           target_s, repeats)
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

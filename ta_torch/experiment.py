@@ -31,7 +31,7 @@ from ta_torch.io import atomic_write_json
 from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
 from ta_torch.option_model import model_dir, obtain_model, track_contexts
-from ta_torch.options import learn_library
+from ta_torch.options import learn_library, track_kinds
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.sim import DYNAMICS_VERSION
@@ -206,13 +206,21 @@ def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | 
         lib = load_library(path, p.spacing, p.partition, p.pseudo, p.low_level.describe())
         log.info("option library: loaded %s (learned in %.1f s CPU)", path, lib.stats.get("cpu_s", float("nan")))
         return lib, True
+    workers = _workers()
     lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
-                        checkpoint=checkpoint)
+                        checkpoint=checkpoint, workers=workers)
     for kind, opts in lib.sets.items():
-        _check_finite(f"option library ({kind})", opts.q, opts.v_true)
-    save_library(lib, path)
-    log.info("option library: learned in %.1f s CPU, saved to %s", lib.stats["cpu_s"], path)
+        _check_finite(f"option library ({kind})", *(table.values for table in opts.tables().values()))
+    _, saved = _timed(lambda: save_library(lib, path, workers))
+    log.info("option library: learned in %.1f s CPU (%.1f s wall), saved to %s (%.1f MB) in %.1f s", lib.stats["cpu_s"],
+             lib.stats["wall_s"], path, path.stat().st_size / 1e6, saved["wall_s"])
     return lib, False
+
+
+def _workers() -> int:
+    """How many independent jobs (the two tile types' option sets or outcome tables) run side by side: the run's
+    torch threads (config ``threads``), at most 2."""
+    return max(1, min(2, torch.get_num_threads()))
 
 
 def obtain_option_model(p: Plan, library, contexts=None):
@@ -223,13 +231,20 @@ def obtain_option_model(p: Plan, library, contexts=None):
     if settings is None:
         return None, None
     contexts = track_contexts(p.track.tiles) if contexts is None else contexts
-    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info)
+    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info,
+                        workers=_workers())
 
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, loaded = obtain_library(p, board, reuse, checkpoint)
     model, model_info = obtain_option_model(p, library)
+    # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
+    # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards,
+    # once the DP's outcome tables are freed: the two never need to be in memory at once)
+    runs_options = p.abstract.model_settings is None
+    _, read_times = _timed(lambda: library.read(track_kinds(p.track.tiles), None if runs_options else ("v_true",)))
     result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
+    model = None  # the outcome tables and their onward values are not needed for the lap: free them first
     _check_finite("abstract", result.policy.completion)
     controller = HRLController(result.policy, p.abstract.option_step_limit, p.controller, p.abstract.failure_cost)
     lap, drive_times = _timed(lambda: drive(p.track, controller, "hrl", p.max_steps))
@@ -240,7 +255,8 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
         "steps": lap.steps, "finished": lap.finished, **times,
         "abstract": {**p.abstract.describe(), **result.stats},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
-                    "wall_s": library.stats.get("wall_s"), "stats": library.stats},
+                    "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
+                    "read": read_times, "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
         "drive_cpu_s": drive_times["cpu_s"], "controller": asdict(p.controller),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,

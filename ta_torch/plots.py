@@ -299,33 +299,43 @@ def _method_colour(method: str, k: int) -> str:
 
 
 def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
-    """The coarseness sweep: HRL lap steps and learning time against the number of goal sets, saved as PNG, one
-    line per abstract learner; error bars of one sd where a row has several seeds.
+    """The coarseness sweep: HRL lap steps, learning time and size on disk against the number of goal sets, saved as
+    PNG: one line per abstract learner and hierarchy (flat goal grids solid, airports hierarchies dashed); error bars
+    of one sd where a row has several seeds.
 
     Args:
         rows: one dict per partition (and learner) with ``goal_sets``, ``hrl_steps`` (None: not finished),
             ``flat_steps`` (None: off or not finished), ``library_cpu_s`` and ``abstract_cpu_s``; optional:
-            ``partition`` (labels each point), ``method`` (one line per method), and ``<key>_sd`` for
-            ``hrl_steps``, ``library_cpu_s`` and ``abstract_cpu_s`` (error bars).
+            ``partition`` (labels each point), ``method`` (one line per method), ``hierarchy`` (``"flat"`` or
+            ``"airports"``), ``library_bytes`` and ``model_bytes``, and ``<key>_sd`` for ``hrl_steps``,
+            ``library_cpu_s`` and ``abstract_cpu_s`` (error bars).
         path: the PNG to write.
     """
     rows = sorted((r for r in rows if r.get("goal_sets")), key=lambda r: r["goal_sets"])
-    fig = Figure(figsize=(10, 4), dpi=110, layout="constrained")
+    fig = Figure(figsize=(14, 4), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
-    ax_steps, ax_time = fig.subplots(1, 2)
+    ax_steps, ax_time, ax_size = fig.subplots(1, 3)
     methods = list(dict.fromkeys(r.get("method", "dp") for r in rows))
-    for k, method in enumerate(methods):
-        mine = [r for r in rows if r.get("method", "dp") == method]
+    styles = {"flat": ("o-", ""), "airports": ("s--", " (airports)")}
+    series = [(method, hierarchy, [r for r in rows if r.get("method", "dp") == method
+                                   and r.get("hierarchy", "flat") == hierarchy])
+              for method in methods for hierarchy in styles]
+    series = [s for s in series if s[2]]
+    for method, hierarchy, mine in series:
+        fmt, suffix = styles[hierarchy]
+        k = methods.index(method)
         done = [r for r in mine if r["hrl_steps"] is not None]
-        label = "HRL lap" if len(methods) == 1 else f"HRL lap ({method})"
+        label = ("HRL lap" if len(methods) == 1 else f"HRL lap ({method})") + suffix
         colour = LAP_COLOURS["hrl"] if len(methods) == 1 else _method_colour(method, k)
-        ax_steps.errorbar([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done],
-                          yerr=[r.get("hrl_steps_sd") or 0.0 for r in done], fmt="o-", color=colour, capsize=3,
-                          label=label)
+        if done:
+            ax_steps.errorbar([r["goal_sets"] for r in done], [r["hrl_steps"] for r in done],
+                              yerr=[r.get("hrl_steps_sd") or 0.0 for r in done], fmt=fmt, color=colour, capsize=3,
+                              label=label)
         for r in done:
             if "partition" in r:
-                ax_steps.annotate(r["partition"], (r["goal_sets"], r["hrl_steps"]), textcoords="offset points",
-                                  xytext=(4, 4), fontsize=7)
+                ax_steps.annotate(r["partition"].split("-")[0] + ("*" if suffix else ""),
+                                  (r["goal_sets"], r["hrl_steps"]), textcoords="offset points", xytext=(4, 4),
+                                  fontsize=7)
     failed = [r for r in rows if r["hrl_steps"] is None]
     for r in failed:
         ax_steps.axvline(r["goal_sets"], color="tab:red", linestyle=":", linewidth=1)
@@ -340,24 +350,35 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
     ax_steps.set_title("lap length" + (" (error bars: 1 sd over seeds)" if any(r.get("hrl_steps_sd") for r in rows)
                                        else ""))
     ax_steps.legend(fontsize=8)
-    ticks = sorted({r["goal_sets"] for r in rows})
-    for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
-                               ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
-        pts = [r for r in rows if r.get(key) is not None and r[key] > 0]
-        if pts:
-            ax_time.errorbar([r["goal_sets"] for r in pts], [r[key] for r in pts],
-                             yerr=[r.get(f"{key}_sd") or 0.0 for r in pts], fmt="o-", color=colour, capsize=3,
-                             label=label)
-    ax_time.set_xscale("log")
+    for method, hierarchy, mine in series:
+        fmt, suffix = styles[hierarchy]
+        tag = (f" ({method})" if len(methods) > 1 else "") + suffix
+        for key, label, colour in (("library_cpu_s", "option library", "tab:green"),
+                                   ("abstract_cpu_s", "abstract MDP", LAP_COLOURS["hrl"])):
+            pts = [r for r in mine if r.get(key) is not None and r[key] > 0]
+            if pts:
+                ax_time.errorbar([r["goal_sets"] for r in pts], [r[key] for r in pts],
+                                 yerr=[r.get(f"{key}_sd") or 0.0 for r in pts], fmt=fmt, color=colour, capsize=3,
+                                 label=label + tag)
+        for key, label, colour in (("library_bytes", "option library", "tab:green"),
+                                   ("model_bytes", "option model", "tab:purple")):
+            pts = [(r["goal_sets"], r[key] / 1e6) for r in mine if r.get(key)]
+            if pts:
+                ax_size.plot([p[0] for p in pts], [p[1] for p in pts], fmt, color=colour, label=label + tag)
     ax_time.set_yscale("log")
-    ax_time.set_xlabel("goal sets per region")
     ax_time.set_ylabel("CPU s")
     ax_time.set_title("learning time")
-    ax_time.legend(fontsize=8)
-    for ax in (ax_steps, ax_time):
+    ax_size.set_ylabel("MB on disk")
+    ax_size.set_title("size on disk")
+    ticks = sorted({r["goal_sets"] for r in rows})
+    for ax in (ax_steps, ax_time, ax_size):
+        ax.set_xscale("log")
+        ax.set_xlabel("goal sets per region")
         ax.set_xticks(ticks, [str(g) for g in ticks])
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(True, linewidth=0.3, alpha=0.5)
+        if ax is not ax_steps and ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

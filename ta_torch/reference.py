@@ -68,7 +68,7 @@ class RefTrack:
         if deg % STEP_DEG:
             raise ValueError(f"RefTrack: start heading must be a multiple of {STEP_DEG} degrees, got {deg}")
         self.tiles = tiles
-        hi = wrap_index(int(round(deg / STEP_DEG)))
+        hi = wrap_index(round(deg / STEP_DEG))
         self.frames: list[Frame] = []
         for t in tiles:
             self.frames.append(Frame(x, y, hi, t))
@@ -143,7 +143,7 @@ def dynamics(heading: float, velocity: float, action: int) -> tuple[int, int]:
     """Steps 1-2 of SPEC section 1: new heading index and velocity index."""
     i, j = divmod(int(action), 3)
     hi = wrap_index(index_of_heading(heading) + (i - 1))
-    vi = min(max(int(round(velocity * 10)) + (j - 1), 0), MAX_VI)
+    vi = min(max(round(velocity * 10) + (j - 1), 0), MAX_VI)
     return hi, vi
 
 

@@ -215,7 +215,7 @@ def _model_cpu(hrl: dict | None) -> float | None:
 
 
 def _partition_name(job: Job) -> str:
-    """``"5x5x4"``: from the HRL results, else from the job's config."""
+    """``"5x5x4"`` (or ``"5x5x4-airports-3x3x2-0.5m"``): from the HRL results, else from the job's config."""
     name = (job.stage("hrl") or {}).get("partition")
     if name:
         return name
@@ -224,10 +224,19 @@ def _partition_name(job: Job) -> str:
 
 
 def _goal_sets(name: str) -> int | None:
-    try:
-        return math.prod(int(v) for v in name.split("x"))
-    except ValueError:
-        return None
+    """The goal sets per region of a partition name (the fine ones of an airports hierarchy)."""
+    match = re.match(r"(\d+)x(\d+)x(\d+)", name)
+    return math.prod(int(v) for v in match.groups()) if match else None
+
+
+def _hierarchy(name: str) -> str:
+    """``"airports"`` for an airports hierarchy's partition name, else ``"flat"`` (a flat goal grid)."""
+    return "airports" if "airports" in name else "flat"
+
+
+def _bytes(hrl: dict | None, what: str) -> float | None:
+    """Bytes on disk of the HRL stage's option library (``what="library"``) or option model."""
+    return ((hrl or {}).get(what) or {}).get("bytes")
 
 
 def _finished_steps(stage: dict | None) -> int | None:
@@ -358,12 +367,17 @@ FORMATS: dict[str, tuple[Callable[[float], str], Callable[[float], str], int]] =
     "percent": (_num_percent, lambda v: f"{100 * v:.1f}%", 4),
     "times": (_num_times, _num_times, 3),
     "count": (lambda v: f"{v:,.0f}", lambda v: f"{v:,.0f}", 1),  # environment steps: thousands separated
+    "megabytes": (lambda v: f"{v:.1f}", lambda v: f"{v:.1f}", 3),  # 1 MB = 10^6 bytes
 }
 
 
 def _sd_text(kind: str, sd: float) -> str:
     return {"steps": f"{sd:.1f}", "seconds": _num_seconds(sd), "percent": f"{100 * sd:.1f}", "times": f"{sd:.1f}",
-            "count": f"{sd:,.0f}"}[kind]
+            "count": f"{sd:,.0f}", "megabytes": f"{sd:.1f}"}[kind]
+
+
+def _megabytes(value: float | None) -> float | None:
+    return None if value is None else value / 1e6
 
 
 def stat_cell(s: Stat, kind: str, missing: str = NONE) -> Cell:
@@ -593,13 +607,16 @@ def coarseness_rows(rows: list[Row]) -> list[dict]:
         lib, model, abstract = (stat([get(r) for r in group]) for get in (
             lambda r: _library(r.hrl).get("cpu_s"), lambda r: _model_cpu(r.hrl), lambda r: r.hrl["cpu_s"]))
         flat = stat([r.flat_steps for r in group])
+        size, model_size = (stat([_bytes(r.hrl, what) for r in group]) for what in ("library", "option_model"))
         out.append({
             "group": group, "track": group[0].track, "partition": partition, "method": method,
+            "hierarchy": _hierarchy(partition), "library_bytes": size.mean, "model_bytes": model_size.mean,
             "goal_sets": _goal_sets(partition), "hrl_steps": steps.mean, "hrl_steps_sd": steps.sd,
             "flat_steps": flat.mean, "library_cpu_s": lib.mean, "library_cpu_s_sd": lib.sd, "model_cpu_s": model.mean,
             "abstract_cpu_s": abstract.mean, "abstract_cpu_s_sd": abstract.sd,
         })
-    return sorted(out, key=lambda r: (r["goal_sets"] or 0, r["partition"], _method_order(r["method"])))
+    return sorted(out, key=lambda r: (r["hierarchy"] != "flat", r["goal_sets"] or 0, r["partition"],
+                                      _method_order(r["method"])))
 
 
 def coarseness_report(rows: list[Row]) -> list[Table]:
@@ -608,9 +625,13 @@ def coarseness_report(rows: list[Row]) -> list[Table]:
         group = c["group"]
         hrls = [r.hrl for r in group]
         table_rows.append([
-            plain(c["partition"]), plain(c["goal_sets"]), plain(method_label(c["method"])), _runs(group),
-            finished_cell(hrls), steps_cell(hrls), _stat(group, lambda r: _library(r.hrl).get("cpu_s"), "seconds"),
-            _stat(group, lambda r: _model_cpu(r.hrl), "seconds"), _stat(group, lambda r: r.hrl["cpu_s"], "seconds"),
+            plain(c["partition"]), plain(c["goal_sets"]), plain(c["hierarchy"]), plain(method_label(c["method"])),
+            _runs(group), finished_cell(hrls), steps_cell(hrls),
+            _stat(group, lambda r: _library(r.hrl).get("cpu_s"), "seconds"),
+            _stat(group, lambda r: _megabytes(_bytes(r.hrl, "library")), "megabytes"),
+            _stat(group, lambda r: _model_cpu(r.hrl), "seconds"),
+            _stat(group, lambda r: _megabytes(_bytes(r.hrl, "option_model")), "megabytes"),
+            _stat(group, lambda r: r.hrl["cpu_s"], "seconds"),
             _stat(group, lambda r: r.regret, "percent"),
             stat_cell(stat([r.flat_steps for r in _unique_flats(group)]), "steps"),
         ])
@@ -618,9 +639,12 @@ def coarseness_report(rows: list[Row]) -> list[Table]:
     note = f"Track {', '.join(tracks)}. " + (_borrowed_note(rows) if any(r.flat for r in rows) else
                                              "Regret needs a flat baseline of the same track: run method=flat or "
                                              "stages.flat=true, or pass --baseline.")
+    note += (" Library MB: the option library file; option model MB: the outcome tables of the track's contexts "
+             "(both on disk, 1 MB = 10^6 bytes).")
     return [Table("Coarseness of the termination-set partition",
-                  ["partition", "goal sets", "abstract learner", "runs", "finished", "HRL steps", "library CPU s",
-                   "option model CPU s", "abstract CPU s", "regret", "flat steps"],
+                  ["partition", "goal sets", "hierarchy", "abstract learner", "runs", "finished", "HRL steps",
+                   "library CPU s", "library MB", "option model CPU s", "option model MB", "abstract CPU s", "regret",
+                   "flat steps"],
                   table_rows, "coarseness.csv", note)]
 
 

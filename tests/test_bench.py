@@ -15,10 +15,12 @@ from ta_torch.track import make_track
 def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
-            "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--out", str(out)]
+            "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--option-cars", "256",
+            "--option-goals", "2", "--out", str(out)]
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
-    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs", "qlearning"}
+    assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs", "qlearning",
+                            "options"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -44,11 +46,15 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert [row["bootstrap"] for row in ql] == ["nodes", "actions"]
     for row in ql:
         assert row["goals"] == 4 and row["steps"] >= 1 and row["transitions_per_s"] > 0
+    opts = results["options"]
+    assert opts["n"] == 256 and opts["goals"] == 2 and opts["same_actions"] is True  # one policy, two forms
+    assert opts["successor_car_steps_per_s"] > 0 and opts["action_costs_car_steps_per_s"] > 0
     table = capsys.readouterr().out
     assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
     assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
     assert "| AbstractQLearning.learn, explore phase | 32 |" in table
+    assert "OptionExecutor.act on m4" in table
 
 
 def test_bench_only_runs_the_sections_asked_for(tmp_path, capsys):

@@ -36,7 +36,7 @@ def _console_script() -> str:
 )
 def test_a_user_error_prints_one_line_and_exits_2(tmp_path, override, message):
     out = subprocess.run([_console_script(), override, f"hydra.run.dir={tmp_path / 'run'}"], cwd=tmp_path,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ta-torch: error: "), out.stderr
@@ -94,7 +94,7 @@ def test_a_wheel_installed_in_a_fresh_venv_runs_from_another_directory(tmp_path)
     run_dir = elsewhere / "run"
     out = subprocess.run([str(venv / "bin" / "ta-torch"), "track=m1", "stages.hrl=false", *TINY,
                           f"hydra.run.dir={run_dir}"], cwd=elsewhere, env=env, capture_output=True, text=True,
-                         timeout=600)
+                         timeout=600, check=False)
     assert out.returncode == 0, out.stderr[-3000:]
     results = json.loads((run_dir / "results.json").read_text())
     assert results["track"] == "SSSLSSSS" and results["flat"]["finished"] and "hrl" not in results

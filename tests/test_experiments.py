@@ -28,6 +28,7 @@ import ta_torch.track
 from ta_torch.app import plan
 from ta_torch.callbacks import LibraryWarmup, SweepReport, job_configs, sweep_jobs, swept_keys
 from ta_torch.experiment import library_need
+from ta_torch.partition import Airports, Partition
 from ta_torch.report import load_jobs, main, percentile, write_report
 from ta_torch.track import STANDARD_TRACKS, closes
 
@@ -138,12 +139,16 @@ def test_paper_method_is_qlearning_everywhere_and_its_library_depends_on_the_see
 
 def test_coarseness_partitions_and_overrides(compose):
     cfg = compose(["+experiment=coarseness"])
-    assert cfg.track.name == "m4" and cfg.hydra.sweeper.params.partition == "single,c3,paper,c7"
+    assert cfg.track.name == "m4"
+    assert cfg.hydra.sweeper.params.partition == "single,c3,paper,c7,airports,airports_c7"
     cells = []
-    for choice in ("single", "c3", "paper", "c7"):
+    for choice in ("single", "c3", "paper", "c7", "airports", "airports_c7"):
         part = compose(["+experiment=coarseness", f"partition={choice}"], hydra_config=False).partition
         cells.append((part.n_u, part.n_h, part.n_v))
-    assert cells == [(1, 1, 1), (3, 3, 2), (5, 5, 4), (7, 7, 4)]
+        if choice.startswith("airports"):
+            made = instantiate(part)
+            assert isinstance(made, Airports) and made.coarse() == Partition(3, 3, 2) and made.band == 0.5
+    assert cells == [(1, 1, 1), (3, 3, 2), (5, 5, 4), (7, 7, 4), (5, 5, 4), (7, 7, 4)]
     assert compose(["+experiment=coarseness", "track=m2"]).track.name == "m2"  # the command line wins
     custom = compose(["+experiment=coarseness", "partition=single", "partition.n_u=2", "partition.n_v=3"])
     assert (custom.partition.n_u, custom.partition.n_h, custom.partition.n_v) == (2, 1, 3)
@@ -205,7 +210,7 @@ def test_library_warmup_is_skipped_when_each_job_needs_its_own_library(compose, 
     assert swept_keys(cfg) == {"partition"}
     caplog.set_level("INFO", logger="ta_torch.callbacks")
     LibraryWarmup().on_multirun_start(cfg)
-    assert "library warm-up skipped: each of the 4 libraries is read by one job only" in caplog.text
+    assert "library warm-up skipped: each of the 6 libraries is read by one job only" in caplog.text
     assert not list(tmp_path.iterdir())
 
 
@@ -318,8 +323,9 @@ def test_transfer_random_sweep_learns_one_library_and_summarises(tmp_path):
 # ---- the report on hand-written results ----
 
 def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", seed=None, method="dp",
-         learner="ValueIteration", config=None, **extra) -> None:
-    """A results.json: ``flat``/``hrl`` are (steps or None, CPU s[, library CPU s[, model CPU s]])."""
+         learner="ValueIteration", config=None, sizes=None, **extra) -> None:
+    """A results.json: ``flat``/``hrl`` are (steps or None, CPU s[, library CPU s[, model CPU s]]); ``sizes``:
+    (library bytes, option model bytes)."""
     cfg = {} if seed is None else {"seed": seed, "low_level": {"_target_": f"ta_torch.learners.{learner}",
                                                                **({"seed": seed} if learner == "QLearning" else {})}}
     results = {"track": tiles, **extra, "config": {**cfg, **(config or {})}}
@@ -333,6 +339,9 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
                           "library": {"path": "lib.safetensors", "loaded": True, "cpu_s": hrl[2]}}
         if len(hrl) > 3:
             results["hrl"]["option_model"] = {"built": [], "loaded": ["SS"], "cpu_s": hrl[3]}
+        if sizes is not None:  # (library bytes, option model bytes)
+            results["hrl"]["library"]["bytes"] = sizes[0]
+            results["hrl"].setdefault("option_model", {"built": [], "loaded": ["SS"], "cpu_s": 1.0})["bytes"] = sizes[1]
     (folder / name).mkdir(parents=True)
     (folder / name / "results.json").write_text(json.dumps(results))
 
@@ -417,13 +426,19 @@ def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_pat
 
 def test_coarseness_report_sorts_by_goal_sets_and_plots(tmp_path):
     tiles = STANDARD_TRACKS["m4"]
-    for k, (part, steps) in enumerate([("7x7x4", 262), ("1x1x1", None), ("3x3x2", 280)]):
+    parts = [("7x7x4", 262), ("1x1x1", None), ("3x3x2", 280), ("5x5x4-airports-3x3x2-0.5m", 270)]
+    for k, (part, steps) in enumerate(parts):
         _job(tmp_path, f"{k}_partition={part}", tiles, flat=(211, 900.0), hrl=(steps, 1.0 + k, 10.0 * (k + 1)),
-             partition=part, regret=None if steps is None else (steps - 211) / steps)
+             partition=part, regret=None if steps is None else (steps - 211) / steps,
+             sizes=(int(1e6 * (k + 1)), int(2.5e5 * (k + 1))))
     main([str(tmp_path)])  # auto: the partitions differ -> coarseness
     rows = _csv(tmp_path / "coarseness.csv")
-    assert [(r["partition"], r["goal sets"], r["HRL steps"]) for r in rows] == [
-        ("1x1x1", "1", "not finished"), ("3x3x2", "18", "280.0"), ("7x7x4", "196", "262.0")]
+    assert [(r["partition"], r["goal sets"], r["hierarchy"], r["HRL steps"]) for r in rows] == [
+        ("1x1x1", "1", "flat", "not finished"), ("3x3x2", "18", "flat", "280.0"), ("7x7x4", "196", "flat", "262.0"),
+        ("5x5x4-airports-3x3x2-0.5m", "100", "airports", "270.0")]  # flat grids first, then the airports rows
+    assert [(r["library MB"], r["option model MB"]) for r in rows][-1] == ("4.0", "1.0")
+    assert "| 5x5x4-airports-3x3x2-0.5m | 100 | airports | DP, stored option model | 1 | 1/1 | 270 | 40.0 | 4.0 |" in (
+        tmp_path / "report_coarseness.md").read_text()
     assert (tmp_path / "coarseness.png").stat().st_size > 5_000
     assert "![coarseness](coarseness.png)" in (tmp_path / "report_coarseness.md").read_text()
 

@@ -46,10 +46,10 @@ def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
     local = torch.stack([x, torch.zeros_like(x), torch.zeros_like(x), torch.full_like(x, 0.4)], 1)
     corners = grid.locate(local)
     assert bool((corners.weight.max(1).values > 1 - 1e-9).all())  # every query is a node
-    node = corners.index[torch.arange(len(x)), corners.weight.argmax(1)]
     centre = 1  # goal cell 1 of 3 lateral blocks: |u| < 1/6 m
     want = torch.floor((1.0 - x + 1e-9) / 0.4) + 1
-    assert torch.allclose(opts.v_true[centre, node].double(), want, atol=1e-3), (opts.v_true[centre, node], want)
+    got = opts.true_costs_all_goals(local)[:, centre].double()  # at nodes: the stored values themselves
+    assert torch.allclose(got, want, atol=1e-3), (got, want)
 
 
 def test_the_dps_predicted_cost_is_the_lap_it_drives():
@@ -76,8 +76,8 @@ def test_the_onward_values_the_dp_reads_are_true_costs_not_pseudo_costs():
     expected = library.sets["S"].true_costs_all_goals(nxt)
     assert torch.allclose(onward[going], expected, atol=1e-4)
     corners = library.sets["S"].grid.locate(nxt)
-    polluted = (library.sets["S"].q.index_select(1, corners.index.reshape(-1)).view(3, len(nxt), -1, 9)
-                * corners.weight.float().view(1, len(nxt), -1, 1)).sum(2).amin(-1).t()
+    policy = library.sets["S"].policy  # the interpolated action costs execution reads, least over the actions
+    polluted = torch.stack([policy.costs(corners, torch.full((len(nxt),), g)).amin(-1) for g in range(3)], 1)
     assert float((polluted - expected).abs().max()) > 4.0  # the pseudo-reward (5 a block) shows somewhere
 
 
