@@ -540,12 +540,16 @@ def hrl_table(rows: list[Row]) -> Table:
             _stat(group, lambda r: r.hrl["cpu_s"], "seconds"), _stat(group, lambda r: _library(r.hrl).get("cpu_s"),
                                                                       "seconds"),
             _stat(group, lambda r: _model_cpu(r.hrl), "seconds"), plain(", ".join(loaded)),
+            _stat(group, lambda r: r.hrl.get("drive_cpu_s"), "seconds"),
             _stat(group, lambda r: r.regret, "percent"), _stat(group, lambda r: r.speedup, "times"),
             plain(paper[0] if paper else None), stat_cell(stat([paper[1] if paper else None]), "seconds"),
             stat_cell(stat([paper[2] if paper else None]), "percent"),
             stat_cell(stat([paper[3] if paper else None]), "times"),
         ])
-    note = "Speed-up: flat CPU s / abstract-stage CPU s, per learner. The option library is learned once and reused "
+    note = "Speed-up: flat CPU s / abstract-stage CPU s, per learner (SPEC section 6: learning time). The HRL lap's "
+    note += ("controller runs options ahead on the track at every tile entry (controller.lookahead): its CPU time "
+             "is the lap CPU s column, not part of the speed-up. ")
+    note += "The option library is learned once and reused "
     note += "by every track: its time is not in the abstract stage. "
     if any(r.method == "dp" for r in rows):
         note += ("Neither is the DP's option model (every option's outcome from every entry node of each tile "
@@ -554,7 +558,7 @@ def hrl_table(rows: list[Row]) -> Table:
     note += _missing_methods_note(rows) + " " + _borrowed_note(rows)
     return Table("Table 2: HRL (termination approximation)",
                  ["track", "abstract learner", "runs", "finished", "steps", "CPU s (abstract stage)", "library CPU s",
-                  "option model CPU s", "library loaded", "regret", "speed-up",
+                  "option model CPU s", "library loaded", "lap CPU s (controller)", "regret", "speed-up",
                   "paper steps", "paper CPU s", "paper regret", "paper speed-up"],
                  out, "table2_hrl.csv", note)
 

@@ -356,7 +356,7 @@ def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_no
     md = write_report(tmp_path, "tables").read_text()
     assert "| m1 | ? | 1 | 1/1 | 20 | 10.0 | 10.0 | 20 | 600 |" in md
     assert "| m2 | ? | 1 | 0/1 | not finished | 30.0 | 30.0 | 75 | 3350 |" in md
-    assert ("| m1 | DP, stored option model | 1 | 1/1 | 25 | 1.0 | 50.0 | 7.0 | True | 20% | 10.0x | 23 | 60.0 | "
+    assert ("| m1 | DP, stored option model | 1 | 1/1 | 25 | 1.0 | 50.0 | 7.0 | True | - | 20% | 10.0x | 23 | 60.0 | "
             "13% | 10.0x |") in md
     assert "| m2 | DP, stored option model | 1 | 0/1 | not finished |" in md and "| 130 |" in md
     assert "| m4 |" not in md and "1 jobs have no results.json" in md and "3_track=m4" in md

@@ -206,7 +206,7 @@ def test_peers_sweep_runs_through_hydra_and_reports_itself(tmp_path):
     from test_experiments import TINY, _sweep
 
     sweep = tmp_path / "sweep"
-    _sweep(["+experiment=peers", "track.tiles=SS", "method=flat,dp,dqn", *TINY, "peer.n_seeds=2",
+    _sweep(["+experiment=peers", "track=m1", "track.tiles=SS", "method=flat,dp,dqn", *TINY, "peer.n_seeds=2",
             "peer.steps_per_tile=300", "peer.hyperparameters.learning_starts=100", f"library.dir={tmp_path / 'lib'}",
             f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     rows = _csv(sweep / "peers.csv")
