@@ -1,5 +1,5 @@
 _target_: ta_torch.abstract.AbstractDP
-samples_per_cell: 3      # entry states kept per (tile, goal cell) for the estimated model (README: 1, 2, 3 compared)
+samples_per_cell: 4      # entry states kept per (tile, goal cell) for the estimated model (README: 1-4 compared)
 option_step_limit: 100   # an option still running after this many steps fails
 stuck_slack: 10          # ... and so does one running this many steps longer than its true cost predicts
 prune_margin: null       # steps: skip options this much slower than the fastest from a sample (null: none)

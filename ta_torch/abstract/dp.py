@@ -56,7 +56,7 @@ class AbstractDP:
             library (``option_model``); false: options are simulated from the states reached, in every run.
     """
 
-    samples_per_cell: int = 3
+    samples_per_cell: int = 4
     option_step_limit: int = 100
     stuck_slack: int = 10
     prune_margin: float | None = None
