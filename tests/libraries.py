@@ -32,3 +32,10 @@ def small_library() -> OptionLibrary:
     """A library learned by value iteration on a 0.1 m grid with 3 x 1 x 1 goal sets (lateral thirds of the exit
     edge), learned once per session."""
     return learn_library(SMALL_SPACING, Partition(3, 1, 1), PseudoReward(), ValueIteration())
+
+
+@functools.cache
+def speed_library() -> OptionLibrary:
+    """A library learned by value iteration on a 0.1 m grid with 1 x 1 x 2 goal sets (a slow and a fast half of the
+    exit speeds), learned once per session: the slow option's true cost is far from the goal-free cost."""
+    return learn_library(SMALL_SPACING, Partition(1, 1, 2), PseudoReward(), ValueIteration())

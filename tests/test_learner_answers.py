@@ -13,11 +13,13 @@ import math
 
 import pytest
 import torch
-from libraries import small_library
+from libraries import small_library, speed_library
 
 from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.evaluate import drive
+from ta_torch.frames import TrackFrames
 from ta_torch.option_model import ContextModel, ModelSettings, entry_band
+from ta_torch.options import OptionExecutor, run_options
 from ta_torch.policy import HRLController
 from ta_torch.sim import start_states
 from ta_torch.track import make_track
@@ -50,6 +52,23 @@ def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
     want = torch.floor((1.0 - x + 1e-9) / 0.4) + 1
     got = opts.true_costs_all_goals(local)[:, centre].double()  # at nodes: the stored values themselves
     assert torch.allclose(got, want, atol=1e-3), (got, want)
+
+
+def test_option_true_costs_are_the_steps_the_options_take_when_run_on_the_track():
+    """Broken on purpose by freezing value iteration's true costs at their start values: the slow option, which must
+    brake before the exit, then claims a cost it does not take (the cap, or the fewest steps to leave the tile). Run
+    from the start line at top speed down the middle, every option's true cost is the number
+    of steps it takes on the track (its states stay on grid nodes: 0.1 m divides every step)."""
+    library = speed_library()
+    track = make_track("SSS", closed=False)
+    state, tile = start_states(track, 2)
+    state[:, 3] = 0.4  # top speed
+    goal = torch.arange(2)
+    run = run_options(OptionExecutor(library, TrackFrames(track)), state, tile, goal, 100)
+    assert bool((run.tile == 1).all()) and not bool(run.failed.any())  # both left tile 0 for tile 1
+    predicted = library.sets["S"].true_costs_all_goals(TrackFrames(track).to_local(state, tile))[goal, goal]
+    assert torch.allclose(predicted.double(), run.steps.double(), atol=0.5), (predicted, run.steps)
+    assert int(run.steps.max() - run.steps.min()) >= 1  # braking costs a step: the test tells the two apart
 
 
 def test_the_dps_predicted_cost_is_the_lap_it_drives():
