@@ -106,7 +106,8 @@ def test_the_dp_estimate_counts_its_onward_values_per_model_entry():
         parts = abstract_parts(SPEC_GRID, partition, AbstractDP(), track)
         return next(p.bytes for p in parts if p.what.startswith("onward values"))
 
-    assert onward(PAPER, m4()) == 54 * 3 * 100 * 100 * 100 * 4  # (tiles x samples x G entries) x G x G float32
+    samples = AbstractDP().samples_per_cell
+    assert onward(PAPER, m4()) == 54 * samples * 100 * 100 * 100 * 4  # (tiles x samples x G entries) x G x G float32
     assert onward(Partition(7, 7, 4), m4()) > 3 * onward(PAPER, m4())
     assert onward(PAPER, tiny()) < onward(PAPER, m4())
     with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*onward values"):
