@@ -71,7 +71,7 @@ class SB3Agent:
     start: str = "uniform"
     train_max_episode_steps: int = 500
     steps_per_tile: int = 100_000
-    cpu_s_per_tile: float = 4.0
+    cpu_s_per_tile: float = 4.5
     n_seeds: int = 1
     seed: int = 0
     log_every: int = 10_000

@@ -126,7 +126,7 @@ def test_peers_experiment_sweeps_five_methods_on_m1_to_m4(compose, monkeypatch):
         assert (p.peer is not None) == peer and (p.library_path is not None) == hrl
         if peer:
             assert p.peer.algo == method and p.peer.observation == "local" and p.peer.n_seeds == 5
-            assert p.peer.budget(p.track)["cpu_s"] == pytest.approx(4.0 * 54)  # m4: more than flat Q-learning
+            assert p.peer.budget(p.track)["cpu_s"] == pytest.approx(4.5 * 54)  # m4: more than flat Q-learning
     flat_vi, flat_q, hrl = (compose(["+experiment=peers", f"method={m}", "track=m4"]) for m in
                             ("flat", "flat_qlearning", "dp"))
     assert hrl.low_level == flat_vi.low_level != flat_q.low_level  # what report.Baselines matches on

@@ -11,8 +11,8 @@ normalize: false
 observation: local            # the tile-local features (ta_torch/envs/observe.py)
 start: uniform                # training episodes start anywhere on the track; the greedy lap from the SPEC start
 train_max_episode_steps: 500  # training episodes are truncated (and bootstrapped) after this many steps
-steps_per_tile: 1400          # budget: environment steps x tiles (exploration_fraction is a share of it) ...
-cpu_s_per_tile: 4.0           # ... and process CPU seconds x tiles (m4: 216 s); training stops at the first
+steps_per_tile: 1700          # budget: environment steps x tiles (exploration_fraction is a share of it) ...
+cpu_s_per_tile: 4.5           # ... and process CPU seconds x tiles (m4: 243 s); training stops at the first
 n_seeds: 5                    # seeds seed, seed + 1, ...: one training and one greedy lap each
 seed: ${seed}
 log_every: 10000

@@ -10,8 +10,8 @@ normalize: true
 observation: local
 start: uniform
 train_max_episode_steps: 500
-steps_per_tile: 14000
-cpu_s_per_tile: 4.0
+steps_per_tile: 22000
+cpu_s_per_tile: 4.5
 n_seeds: 5
 seed: ${seed}
 log_every: 50000
