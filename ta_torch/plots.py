@@ -422,7 +422,8 @@ def learners_figure(groups: list[dict], path: Path | str, labels: dict[str, str]
         ax.set_xticks(range(len(tracks)), short, fontsize=8, rotation=0 if len(tracks) <= 6 else 45)
         ax.set_ylabel(label)
         ax.grid(True, axis="y", linewidth=0.3, alpha=0.5)
-    ax_speed.set_yscale("log")
+    if any(_mean_sd(g["speedup"])[0] for g in groups):  # a sweep without a flat baseline has no speed-up at all
+        ax_speed.set_yscale("log")
     ax_regret.set_title("regret against the flat baseline")
     ax_speed.set_title("speed-up")
     ax_regret.legend(fontsize=7)

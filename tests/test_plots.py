@@ -166,3 +166,11 @@ def test_coarseness_figure_draws_error_bars_over_seeds(tmp_path):
              "abstract_cpu_s": 0.5, "method": "qlearning"}]
     coarseness_figure(rows, tmp_path / "c.png")
     assert _is_png(tmp_path / "c.png")
+
+
+def test_learners_figure_without_any_speed_up_is_still_drawn(tmp_path):
+    """A sweep with no flat baseline (HRL jobs only, no --baseline) has regret nowhere and speed-up nowhere: the
+    figure is still written (a log axis over no positive value used to raise in savefig)."""
+    groups = [{"track": t, "method": "dp", "regret": stat([None]), "speedup": stat([None])} for t in ("m1", "m2")]
+    learners_figure(groups, tmp_path / "l.png")
+    assert _is_png(tmp_path / "l.png")
