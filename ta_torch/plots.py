@@ -379,10 +379,22 @@ def coarseness_figure(rows: list[dict], path: Path | str) -> Figure:
         ax.grid(True, linewidth=0.3, alpha=0.5)
         if ax is not ax_steps and ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
+    return _write(fig, path)
+
+
+def _write(fig: Figure, path: Path | str) -> Figure:
+    """Save ``fig`` as ``path`` (its folder made if needed) and return it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     return fig
+
+
+def _log_scale_if_any(ax, rows: list[dict]) -> None:
+    """A log speed-up axis, unless no row has a speed-up (a sweep without a flat baseline): a log axis over no
+    positive value raises when the figure is saved."""
+    if any(_mean_sd(r["speedup"])[0] for r in rows):
+        ax.set_yscale("log")
 
 
 def _mean_sd(s) -> tuple[float | None, float]:
@@ -422,16 +434,12 @@ def learners_figure(groups: list[dict], path: Path | str, labels: dict[str, str]
         ax.set_xticks(range(len(tracks)), short, fontsize=8, rotation=0 if len(tracks) <= 6 else 45)
         ax.set_ylabel(label)
         ax.grid(True, axis="y", linewidth=0.3, alpha=0.5)
-    if any(_mean_sd(g["speedup"])[0] for g in groups):  # a sweep without a flat baseline has no speed-up at all
-        ax_speed.set_yscale("log")
+    _log_scale_if_any(ax_speed, groups)
     ax_regret.set_title("regret against the flat baseline")
     ax_speed.set_title("speed-up")
     ax_regret.legend(fontsize=7)
     fig.suptitle("mean over seeds; error bars: 1 sd", fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return fig
+    return _write(fig, path)
 
 
 def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[str, str] | None = None) -> Figure:
@@ -464,7 +472,7 @@ def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[st
                 ax.plot([p[0] for p in bad], [p[1] * scale for p in bad], "x", color="tab:red", markersize=8)
     if any_bad:
         ax_regret.plot([], [], "x", color="tab:red", label="a seed's lap not finished")
-    ax_speed.set_yscale("log")
+    _log_scale_if_any(ax_speed, tracks)
     ax_regret.set_ylabel("regret (%)")
     ax_speed.set_ylabel("speed-up (flat CPU / abstract CPU)")
     for ax in (ax_regret, ax_speed):
@@ -472,7 +480,4 @@ def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[st
         ax.grid(True, linewidth=0.3, alpha=0.5)
     ax_regret.legend(fontsize=7)
     fig.suptitle("random tracks: mean over seeds per track; error bars: 1 sd", fontsize=8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return fig
+    return _write(fig, path)
