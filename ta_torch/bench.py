@@ -18,6 +18,10 @@ Measures, in one run and on one machine:
    second, with option sets that store successor values (the library's form: 9 successor values read per corner)
    against the same options stored as action costs (``OptionSet.from_q``, the format-2 form), which choose the same
    actions (section ``options``).
+8. value iteration (section ``vi``), CPU seconds on one thread: the straight and turn option sets of ``partition``
+   (5x5x4) and the flat baseline on ``track`` (m4), with the sweeps of ``value_iteration``'s defaults (Gauss-Seidel
+   within positions) against those of format 2 (chunks of 16,384 nodes, synchronous within
+   one), and the largest difference of their values.
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints Markdown tables
 and writes JSON (``--out``, default ``bench.json``). ``--only`` runs some sections (default: all of them).
@@ -46,7 +50,7 @@ SIZES = (1, 1024, 65536, 262144)
 QUICK_SIZES = (1, 1024, 16384)
 RATIO_N = 65536
 ENVS_N = 1024
-SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning", "options")
+SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning", "options", "vi")
 
 
 def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -259,6 +263,37 @@ def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
     return {"domain": f"straight option domain, {partition.name}, grid {spacing.dx} m", "results": rows}
 
 
+def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> dict[str, Any]:
+    """Value iteration's two sweep orders on the option sets of ``partition`` and the flat baseline on ``track_name``:
+    CPU seconds (this thread), sweeps, their ratio, and how far apart the values they settle at are (``spacing``: a
+    ``GridSpacing``, the SPEC's by default)."""
+    import importlib
+
+    from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain
+    from ta_torch.learners.base import single_threaded_ops
+    from ta_torch.partition import Partition, PseudoReward
+
+    vi = importlib.import_module("ta_torch.learners.value_iteration")  # the module (the package exports the function)
+    spacing = spacing or GridSpacing()
+    domains = [(f"options {kind}, {'x'.join(map(str, partition))}",
+                OptionDomain(kind == "L", spacing, Partition(*partition), PseudoReward()), True) for kind in "SL"]
+    domains.append((f"flat, {track_name}", TrackDomain(standard_track(track_name), spacing), False))
+    rows = []
+    with single_threaded_ops():
+        for name, domain, true_values in domains:
+            row: dict[str, Any] = {"domain": name}
+            results = {}
+            for scheme, flags in (("default", {}), ("format2", {"stops_first": False, "alternate": False})):
+                start = time.thread_time()
+                results[scheme] = vi.value_iteration(domain, true_values=true_values, **flags)
+                row[f"{scheme}_cpu_s"] = time.thread_time() - start
+                row[f"{scheme}_sweeps"] = results[scheme].stats["sweeps"]
+            row["ratio"] = row["format2_cpu_s"] / row["default_cpu_s"]
+            row["max_abs_diff"] = float((results["default"].successor - results["format2"].successor).abs().max())
+            rows.append(row)
+    return {"results": rows}
+
+
 def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
     """``OptionExecutor.act`` of ``n`` cars spread over m4 following random options, on random successor values at the
     SPEC grid's live nodes, against the same options as action costs."""
@@ -377,6 +412,16 @@ def markdown(results: dict[str, Any]) -> str:
             f"| successor values (the library's form) | {_fmt(opts['successor_car_steps_per_s'])} |",
             f"| action costs (format 2) | {_fmt(opts['action_costs_car_steps_per_s'])} |",
             f"| ratio successor / action costs (same actions: {opts['same_actions']}) | {_fmt(opts['ratio'], 'x')} |"]))
+    vi = results.get("vi")
+    if vi is not None:
+        head = ("| value iteration, 1 thread | CPU s (sweeps), defaults | CPU s (sweeps), format 2 | format 2 / defaults "
+                "| largest value difference |")
+        lines = [head, "|---|---:|---:|---:|---:|"]
+        for row in vi["results"]:
+            lines.append(f"| {row['domain']} | {row['default_cpu_s']:.1f} ({row['default_sweeps']}) "
+                         f"| {row['format2_cpu_s']:.1f} ({row['format2_sweeps']}) | {_fmt(row['ratio'], 'x')} "
+                         f"| {row['max_abs_diff']:.2g} |")
+        parts.append("\n".join(lines))
     if results.get("sim", {}).get("compile_s") is not None:
         parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
     return "\n\n".join(parts)
@@ -455,6 +500,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if "options" in args.only:
         results["options"] = bench_options(args.option_cars or (8192 if args.quick else 65536), args.option_goals, gen,
                                            target_s, repeats)
+    if "vi" in args.only:
+        results["vi"] = bench_vi((3, 3, 2) if args.quick else (5, 5, 4), "m1" if args.quick else "m4")
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

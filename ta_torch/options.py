@@ -315,22 +315,23 @@ def _learn_airports(domain: OptionDomain, partition: Airports, pseudo: PseudoRew
     run)."""
     from ta_torch.learners.value_iteration import value_iteration
 
-    if not hasattr(learner, "chunk_nodes"):
+    if not hasattr(learner, "sweep_args"):
         from ta_torch.errors import ConfigError
 
         raise ConfigError("partition: the airports hierarchy is learned by value iteration; use "
                           "low_level=value_iteration")
     grid, turn = domain.grid, domain.is_turn
-    warm = goal_free_values(domain, learner.max_sweeps, learner.tol, learner.chunk_nodes)
+    args = learner.sweep_args()
+    warm = goal_free_values(domain, **args)
     coarse_domain = OptionDomain(turn, domain.spacing, partition.coarse(), pseudo)
-    coarse = value_iteration(coarse_domain, learner.max_sweeps, learner.tol, learner.chunk_nodes, true_values=True,
+    coarse = value_iteration(coarse_domain, true_values=True, **args,
                              log=lambda tag, v, s: log(f"coarse/{tag}", v, s), checkpoint=checkpoint.child("coarse"),
                              warm=warm)
     near = band_positions(grid, turn, partition.band)
     hs = grid.size[2] * grid.size[3]
     far_positions = ~near.view(-1, hs)[:, 0]
     action = coarse_actions(grid, coarse.successor, domain.live)[:, partition.parents()]
-    fine = value_iteration(domain, learner.max_sweeps, learner.tol, learner.chunk_nodes, true_values=True, log=log,
+    fine = value_iteration(domain, true_values=True, **args, log=log,
                            checkpoint=checkpoint.child("fine"), fixed=FixedActions(far_positions, action), warm=warm)
     live = domain.live
     band_nodes = live[near[live]]

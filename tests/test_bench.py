@@ -12,11 +12,24 @@ from ta_torch.reference import RefTrack, inside
 from ta_torch.track import make_track
 
 
+def test_bench_value_iteration_rows():
+    """The ``vi`` section times both sweep orders on both option sets and a flat track, and their values agree."""
+    from ta_torch.domain import GridSpacing
+
+    out = bench.bench_vi((2, 1, 1), "m1", GridSpacing(dx=0.125, dy=0.125))
+    assert [row["domain"] for row in out["results"]] == ["options S, 2x1x1", "options L, 2x1x1", "flat, m1"]
+    for row in out["results"]:
+        assert row["default_cpu_s"] > 0 and row["ratio"] == row["format2_cpu_s"] / row["default_cpu_s"]
+        assert 0 < row["default_sweeps"] <= row["format2_sweeps"] and row["max_abs_diff"] < 0.01
+    assert "| options L, 2x1x1 |" in bench.markdown({"vi": out})
+
+
 def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
             "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--option-cars", "256",
-            "--option-goals", "2", "--out", str(out)]
+            "--option-goals", "2", "--out", str(out),
+            "--only", ",".join(name for name in bench.SECTIONS if name != "vi")]  # vi: its own test, on a coarse grid
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
     assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs", "qlearning",

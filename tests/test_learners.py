@@ -156,13 +156,85 @@ def test_value_iteration_equals_the_format_2_reference_bit_for_bit(case):
     else:
         domain = OptionDomain(case == "turn", COARSE, Partition(3, 2, 2), PseudoReward())
         true_values = True
-    new, old = value_iteration(domain, true_values=true_values), reference(domain, true_values=true_values)
+    new = value_iteration(domain, true_values=true_values, stops_first=False, alternate=False)  # format 2's order
+    old = reference(domain, true_values=true_values)
     assert new.stats["sweeps"] == old.stats["sweeps"] and new.stats["capped_nodes"] == old.stats["capped_nodes"]
     if case == "track":
         assert old.stats["capped_nodes"] > 0
     assert torch.equal(new.q, old.q)
     if true_values:
         assert torch.equal(new.v_true, old.v_true)
+
+
+@pytest.mark.parametrize("case", ["straight", "turn", "track"])
+def test_value_iteration_sweep_orders_settle_at_the_same_values(case):
+    """Gauss-Seidel within positions and alternating directions (the defaults) reach format 2's fixed point in fewer
+    sweeps: the same values to within the tolerance's order, and on the SPEC grid's straight, far fewer sweeps."""
+    from reference_vi import value_iteration as reference
+
+    from ta_torch.learners.value_iteration import value_iteration
+
+    if case == "track":
+        domain, true_values = TrackDomain(make_track("SSLSR", closed=False), GridSpacing(dx=0.1, dy=0.1)), False
+    else:
+        domain, true_values = OptionDomain(case == "turn", COARSE, Partition(3, 2, 2), PseudoReward()), True
+    new, old = value_iteration(domain, true_values=true_values), reference(domain, true_values=true_values)
+    assert new.stats["sweeps"] <= old.stats["sweeps"]
+    assert new.stats["capped_nodes"] == old.stats["capped_nodes"]
+    assert float((new.q - old.q).abs().max()) < 0.01
+    if true_values:
+        assert float((new.v_true - old.v_true).abs().max()) < 0.01
+
+
+def test_stopped_nodes_first_needs_fewer_sweeps_on_the_spec_grid():
+    """On the SPEC grid a U-turn is a chain of stops, each a sweep in a synchronous update: stopped nodes first
+    settles a straight option set's values in at most 70% of the sweeps (here 17 of
+    32; alternating directions alone takes 34)."""
+    from ta_torch.learners.value_iteration import value_iteration
+
+    domain = OptionDomain(False, GridSpacing(), Partition(3, 2, 2), PseudoReward())
+    new = value_iteration(domain, true_values=True)
+    old = value_iteration(domain, true_values=True, stops_first=False, alternate=False)
+    assert new.stats["sweeps"] <= 0.7 * old.stats["sweeps"]
+    assert float((new.successor - old.successor).abs().max()) < 0.01
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_stopped_backups_are_the_full_backups_of_stopped_nodes(mirrored):
+    """``_stopped`` gives a position's stopped nodes bit for bit what ``_optimize`` gives them, policy and true
+    costs, in both frames."""
+    import importlib
+
+    vi = importlib.import_module("ta_torch.learners.value_iteration")
+    gen = torch.Generator().manual_seed(3)
+    p, h, s, g = 3, 8, 4, 5
+    u = (torch.rand(p, h, s, 2 * g, generator=gen) * 20).round() / 4  # quarter steps: many exact ties
+    full = vi._optimize(u, g, vi._Speeds(s), True, mirrored)
+    stopped = vi._stopped(u[:, :, 1], g, True, mirrored)
+    assert torch.equal(stopped, full[:, :, 0])
+
+
+def test_the_crash_rows_a_chunk_finds_are_the_moves_that_crash():
+    """A chunk's crash rows (which read the stopped node of their own position and heading) are exactly the nodes
+    at a non-zero speed whose move crashes in the simulator."""
+    import importlib
+
+    from ta_torch.sim import option_step
+
+    vi = importlib.import_module("ta_torch.learners.value_iteration")
+    domain = OptionDomain(True, COARSE, Partition(2, 1, 1), PseudoReward())
+    block = domain.blocks()[0]
+    n_h, n_s = vi.grid_shape(domain)
+    rows = vi.step_rows(domain, block.state, block.tile)
+    where = torch.full((domain.n_nodes,), -1, dtype=torch.long)
+    where[block.nodes] = torch.arange(len(block.nodes))
+    chunk = vi._Chunk(block.nodes, rows, where, n_h * n_s, domain.n_nodes + domain.n_terminal + 1, 1, None, False,
+                      n_h, n_s, False)
+    found = torch.cat([gr.rows[gr.crash_rows] for gr in chunk.groups]).sort().values
+    keep = torch.full((len(block.nodes),), vi.KEEP, dtype=torch.long)
+    crashed = option_step(block.state, keep, True).crashed & (block.state[:, 3] > 0)
+    assert len(found) > 0
+    assert torch.equal(found, block.nodes[crashed].sort().values)
 
 
 def test_successor_values_give_the_action_costs():

@@ -29,19 +29,27 @@ class ValueIteration:
     max_sweeps: int = 300
     tol: float = 1e-3
     chunk_nodes: int = 16384
+    stops_first: bool = True
+    alternate: bool = False
 
     def __post_init__(self):
         for key in ("max_sweeps", "chunk_nodes"):
             check_positive_int(f"low_level.{key}", getattr(self, key), LearnerError)
         if not self.tol > 0:
             raise LearnerError(f"low_level.tol must be > 0; got {self.tol}")
+        for key in ("stops_first", "alternate"):
+            if not isinstance(getattr(self, key), bool):
+                raise LearnerError(f"low_level.{key} must be true or false; got {getattr(self, key)!r}")
 
     def describe(self) -> dict:
         return {"name": "value_iteration", **asdict(self)}
 
+    def sweep_args(self) -> dict:
+        """The keyword arguments of ``value_iteration`` these settings give."""
+        return asdict(self)
+
     def learn(self, domain, true_values: bool = False, log=no_log, checkpoint=None) -> LowLevelResult:
-        return value_iteration(domain, self.max_sweeps, self.tol, self.chunk_nodes, true_values=true_values, log=log,
-                               checkpoint=checkpoint)
+        return value_iteration(domain, true_values=true_values, log=log, checkpoint=checkpoint, **self.sweep_args())
 
 
 @dataclass

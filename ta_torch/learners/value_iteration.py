@@ -17,7 +17,21 @@ heading change for every node. Every candidate is the same float32 number as in 
 **Order.** Blocks come from the domain in dependency order (on a track, the last tile first: cars only move
 forward). Within a block, chunks of ``chunk_nodes`` nodes are swept from the exit backwards and their new values
 used at once (Gauss-Seidel between chunks, synchronous within one); a chunk is processed a few positions at a time so
-that its working set stays in the cache.
+that its working set stays in the cache. With ``alternate`` every other sweep goes the other way, from the entry:
+a car heading away from the exit lands farther from it, so its chain of values runs against the exit-first order.
+That pays on the SPEC grid's option sets (17 sweeps against 22 on the 5x5x4 turn), where every move leaves its cell,
+and costs on coarse grids, where forward chains need many exit-first sweeps (flat m1 at ``dx=0.125``: 416 against
+231): it is off by default.
+
+**Stops.** A car that stops or crashes stays where it is: the successor row of a stopped node is the node itself,
+and a crash row reads the stopped node of the same position and heading exactly (weight one). Slow manoeuvres (turn
+around by stopping, turning and starting again, or by crashing into a wall and turning) are chains of such
+same-position steps, and in a synchronous update each link costs a whole sweep (the 16 sweeps of a U-turn). With
+``stops_first`` each position first backs up its stopped nodes (``_stopped``: the same numbers ``_optimize`` gives
+them), writes them into the rows that read them (the stopped rows and the crash rows, ``STOP_PASSES`` times, so
+that a crash-and-turn chain advances that many links), and only then backs up every node. Values still fall (or
+rise) monotonically: each update is a backup of current values, only fresher. The 5x5x4 option sets need 19 and 22
+sweeps instead of 47 and 50 (``python -m ta_torch.bench --only vi`` times both orders).
 
 Beside the policy's own (pseudo-)costs the sweep carries the true cost of the greedy policy,
 ``V_true = 1 + P[a*] V_true`` with terminal cost 0 (SPEC section 4's second value).
@@ -40,6 +54,8 @@ from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLe
 from ta_torch.sim import N_ACTIONS
 
 BANNED = 1.0e9  # the value of the row that excluded actions read
+CHUNK_FLOATS = 1 << 18  # values per chunk at most with ``stops_first`` (1 MiB: 7 positions of 100 goals)
+STOP_PASSES = 2  # passes over a position's stopped nodes per sweep (``_sweep_chunk``)
 KEEP = 4  # keep heading and speed: the action that moves a successor state
 GROUP_FLOATS = 1 << 15  # floats per (positions, headings, speeds, columns) slab processed at once (128 KiB)
 
@@ -174,6 +190,21 @@ def _optimize(u: torch.Tensor, g: int, speeds: _Speeds, true_values: bool, mirro
     return out
 
 
+def _stopped(u1: torch.Tensor, g: int, true_values: bool, mirrored: bool = False) -> torch.Tensor:
+    """Backups of the stopped nodes (speed 0) of ``P`` positions from the successor values at speed 1,
+    ``u1 (P, H, W)`` (the rows a stopped car reads: it must speed up): ``(P, H, W)``, the same numbers ``_optimize``
+    gives those nodes (the same float operations on the candidates a stopped car has)."""
+    q = u1[..., :g] + _ONE
+    side_pref, mid_pref = _SIDE[2], _MID[2]
+    right, left = _turns(q - side_pref, mirrored)
+    low, *n2 = _first_min(right, q - mid_pref, left)
+    out = torch.empty(*u1.shape[:-1], 2 * g if true_values else g)
+    torch.add(low, _select(n2, side_pref, mid_pref, side_pref), out=out[..., :g])
+    if true_values:
+        _select(n2, *_ordered(u1[..., g:], u1[..., g:], mirrored), out=out[..., g:]).add_(_ONE)
+    return out
+
+
 _PLANES: dict[tuple[int, ...], tuple[torch.Tensor, ...]] = {}
 
 
@@ -244,6 +275,18 @@ class _Group:
                 self.follow_mask = None if bool(follow.all()) else follow.repeat_interleave(hs).float()[:, None]
 
 
+    def set_crashes(self, index: torch.Tensor, weight: torch.Tensor, n_s: int) -> None:
+        """Find the group's rows that crash, from its rows' columns ``index (R, C)`` and weights: a crashed car
+        keeps its position and heading at speed 0, so the row reads exactly the stopped node of the same position and
+        heading. ``crash_rows`` numbers them in the group, ``crash_src`` their stopped node among the group's
+        ``P * H`` stopped nodes."""
+        rows = self.rows
+        stopped = rows - rows % n_s
+        hit = ((index == stopped[:, None]) & (weight == 1.0)).any(1) & (rows % n_s > 0)
+        self.crash_rows = hit.nonzero().flatten()
+        self.crash_src = torch.div(self.crash_rows, n_s, rounding_mode="floor")
+
+
 class _Chunk:
     """The nodes of one Gauss-Seidel chunk, in groups of a few positions, and the successor rows of its positions
     (one sparse product a sweep gives them all; each group then reads its own slab of it)."""
@@ -256,7 +299,13 @@ class _Chunk:
         members[nodes] = True
         self.groups = [_Group(pos[s:s + group], hs, members, fixed, n_h, n_s, mirrored, true_values)
                        for s in range(0, len(pos), group)]
-        self.csr = rows.take(where[torch.cat([gr.rows for gr in self.groups])]).csr(ncols)
+        taken = rows.take(where[torch.cat([gr.rows for gr in self.groups])])
+        self.csr = taken.csr(ncols)
+        at = 0
+        for gr in self.groups:  # which rows of each group crash (a crash stops the car where it is)
+            n = len(gr.rows)
+            gr.set_crashes(taken.index[at:at + n], taken.weight[at:at + n], n_s)
+            at += n
         self.order = torch.cat([gr.nodes for gr in self.groups])  # the chunk's nodes in group order
 
 
@@ -289,7 +338,7 @@ class _Moves:
 
 
 def _sweep_chunk(chunk: _Chunk, values: torch.Tensor, g: int, hs: tuple[int, int], speeds: _Speeds,
-                 true_values: bool, cap: float, moves: _Moves) -> None:
+                 true_values: bool, cap: float, moves: _Moves, stops_first: bool) -> None:
     """Back up a chunk's nodes from the current ``values`` (synchronous within the chunk), then write them."""
     n_h, n_s = hs
     width = values.shape[1]
@@ -302,6 +351,14 @@ def _sweep_chunk(chunk: _Chunk, values: torch.Tensor, g: int, hs: tuple[int, int
         u = successor[row:row + rows]
         row += rows
         direct = gr.follow is None and gr.take is None
+        if direct and stops_first:
+            # Gauss-Seidel within the position: a car that stops stays where it is (the successor row of a stopped
+            # node is the node itself), so the moving nodes that stop read the stopped nodes' new values
+            u4 = u.view(gr.n_pos, n_h, n_s, width)
+            for _ in range(STOP_PASSES):
+                torch.clamp(_stopped(u4[:, :, 1], g, true_values, chunk.mirrored), max=cap, out=u4[:, :, 0])
+                if len(gr.crash_rows):
+                    u.index_copy_(0, gr.crash_rows, u4[:, :, 0].reshape(-1, width).index_select(0, gr.crash_src))
         v = new[at:at + rows] if direct else torch.empty(rows, width)
         if gr.follow is None or gr.follow_mask is not None:
             _optimize(u.view(gr.n_pos, n_h, n_s, width), g, speeds, true_values, chunk.mirrored,
@@ -340,9 +397,11 @@ class _GoalFree:
 
 
 def goal_free_values(domain, max_sweeps: int = 300, tol: float = 1e-3, chunk_nodes: int = 16384,
-                     cap: float = DEFAULT_CAP, patience: int = 15) -> torch.Tensor:
+                     cap: float = DEFAULT_CAP, patience: int = 15, stops_first: bool = True,
+                     alternate: bool = False) -> torch.Tensor:
     """``(M,)``: the least number of steps to any terminal from every node (the goal-free option's values)."""
-    free = value_iteration(_GoalFree(domain), max_sweeps, tol, chunk_nodes, cap, False, patience)
+    free = value_iteration(_GoalFree(domain), max_sweeps, tol, chunk_nodes, cap, False, patience,
+                           stops_first=stops_first, alternate=alternate)
     return free.q.amin(-1)[0]  # the least action cost (not the preference-shifted value) of every node
 
 
@@ -365,6 +424,8 @@ def _value_iteration(
     checkpoint: Checkpoint | None = None,
     fixed: FixedActions | None = None,
     warm: torch.Tensor | None = None,
+    stops_first: bool = True,
+    alternate: bool = False,
 ) -> LowLevelResult:
     """Solve a domain by value iteration.
 
@@ -387,6 +448,11 @@ def _value_iteration(
         checkpoint: where to save values and counters between sweeps and resume from (same result).
         fixed: positions whose nodes follow given actions (see ``FixedActions``).
         warm: ``(M,)`` the goal-free values, when the caller has them (options start from them).
+        stops_first: Gauss-Seidel within each position as well (see the module docstring, "Stops"); chunks are
+            then whole positions of at most ``CHUNK_FLOATS`` values (``chunk_nodes`` rounded down, at least one
+            position): more frequent Gauss-Seidel updates for wide tables, few calls for narrow ones.
+        alternate: sweep the chunks of a block from the exit backwards on even sweeps and the other way on odd ones.
+        With both off, the sweeps are those of format 2's reference, bit for bit (``tests/reference_vi.py``).
     Returns:
         ``LowLevelResult`` with ``successor (M, G)``, the successor-state values ``U`` (``q`` is built from them
         when it is read), and ``v_true``.
@@ -401,7 +467,7 @@ def _value_iteration(
         # cost, V_free + max pseudo >= T(V_free + max pseudo), so values fall monotonically to the fixed point in
         # about as many sweeps as the paths are long, whatever the size of the pseudo-costs.
         if warm is None:
-            warm = goal_free_values(domain, max_sweeps, tol, chunk_nodes, cap, patience)
+            warm = goal_free_values(domain, max_sweeps, tol, chunk_nodes, cap, patience, stops_first, alternate)
         top = float(domain.terminal_cost.max())
     else:
         warm = None
@@ -437,6 +503,8 @@ def _value_iteration(
                                   "sweeps": sweeps_total, "block_sweeps": block_sweeps, "capped": capped_total})
 
     group = max(1, GROUP_FLOATS // (hs * width))  # positions per slab
+    if stops_first:  # whole positions, and about CHUNK_FLOATS values a chunk: wide tables sweep in smaller chunks
+        chunk_nodes = max(hs, min(chunk_nodes, CHUNK_FLOATS // width) // hs * hs)
     for b, block in enumerate(blocks):
         if b < first_block:
             continue
@@ -457,8 +525,8 @@ def _value_iteration(
         sweep = first_sweep - 1 if resuming else -1
         for sweep in range(first_sweep if resuming else 0, max_sweeps):
             moves = _Moves(tol, g)
-            for chunk in chunks:
-                _sweep_chunk(chunk, values, g, (n_h, n_s), speeds, true_values, cap, moves)
+            for chunk in (chunks[::-1] if alternate and sweep % 2 else chunks):
+                _sweep_chunk(chunk, values, g, (n_h, n_s), speeds, true_values, cap, moves, stops_first)
             delta, delta_policy, rising = moves.delta, moves.delta_policy, moves.rising
             sweeps_total += 1
             log("vi/max_delta", delta, sweeps_total)
