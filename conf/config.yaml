@@ -32,6 +32,7 @@ controller:              # how the HRL policy drives its lap (policy.HRLControll
   lookahead: 2           # at each tile entry every option is run on the track this many tiles ahead (0: argmin V + C)
   expand: 8              # the best first options run a tile further
   slack: 10              # a simulated option is cut off this many steps after its true cost predicts
+  centre_tie: 0.25       # steps: among options this close to the best, the one nearest the centre line and straight on
 
 library:
   dir: outputs/libraries   # where learned option libraries are kept and reused

@@ -124,11 +124,14 @@ class ControllerSettings:
         lookahead: tiles each option is run ahead on the track at a tile entry (0: ``argmin_g V_g(s) + C(k, c, g)``).
         expand: at depth 2 and beyond, the best options run a tile further.
         slack: a simulated option is cut off this many steps after its true cost predicts.
+        centre_tie: steps: among the options whose score is within this of the least, take the one whose goal cell
+            is nearest the lane's centre and straight on (``centre_distance``); 0 takes the least score.
     """
 
     lookahead: int = 2
     expand: int = 8
     slack: int = 10
+    centre_tie: float = 0.25
 
     def __post_init__(self):
         if not isinstance(self.lookahead, int) or isinstance(self.lookahead, bool) or not 0 <= self.lookahead <= 3:
@@ -136,6 +139,26 @@ class ControllerSettings:
         check_positive_int("controller.expand", self.expand)
         if not isinstance(self.slack, int) or isinstance(self.slack, bool) or self.slack < 0:
             raise ConfigError(f"controller.slack must be an integer >= 0 (steps); got {self.slack!r}")
+        if isinstance(self.centre_tie, bool) or not isinstance(self.centre_tie, (int, float)) or not (
+                0 <= self.centre_tie < float("inf")):
+            raise ConfigError(f"controller.centre_tie must be a number of steps >= 0; got {self.centre_tie!r}")
+
+
+def centre_distance(partition) -> torch.Tensor:
+    """``(G,)``: how far each goal cell is from the lane's centre and from straight on, in blocks (the L1 distance of
+    its lateral and heading blocks to the middle ones)."""
+    b = partition.blocks(torch.arange(partition.n_cells)).float()
+    return (b[:, 0] - (partition.n_u - 1) / 2).abs() + (b[:, 1] - (partition.n_h - 1) / 2).abs()
+
+
+def choose(scores: torch.Tensor, centre: torch.Tensor, tie: float) -> torch.Tensor:
+    """``(N,)``: the option of each row of ``scores (N, G)`` with the least score or, with ``tie > 0``, the one
+    nearest the centre (``centre (G,)``) among those within ``tie`` of the least, the least score among equals."""
+    if tie <= 0:
+        return scores.argmin(1)
+    near = scores <= scores.amin(1, keepdim=True) + tie
+    distance = centre[None, :].expand_as(scores).masked_fill(~near, float("inf"))
+    return scores.masked_fill(distance > distance.amin(1, keepdim=True), float("inf")).argmin(1)
 
 
 class HRLController:
@@ -143,7 +166,9 @@ class HRLController:
 
     With ``settings.lookahead=0`` a car picks ``argmin_g V_g(s) + C(k, c, g)`` (SPEC section 5); with a lookahead of
     1 or more tiles it picks the least ``lookahead_scores``: each option run on the track from where the car is,
-    the learned values beyond.
+    the learned values beyond. With ``settings.centre_tie`` it takes, among the options that close to the least,
+    the one nearest the lane's centre and straight on (``choose``): near-ties among lateral goal cells otherwise go
+    to the first cell in cell order, and the car weaves down the straights.
 
     An option still running after ``option_step_limit`` steps in its tile is cut off as failed (SPEC 4): the car
     then picks again from where it is, among the options of that tile that have not failed it yet.
@@ -153,11 +178,13 @@ class HRLController:
     """
 
     def __init__(self, policy: AbstractPolicy, option_step_limit: int,
-                 settings: ControllerSettings = ControllerSettings(lookahead=0), failure_cost: float = 1000.0):
+                 settings: ControllerSettings = ControllerSettings(lookahead=0, centre_tie=0.0),
+                 failure_cost: float = 1000.0):
         self.policy = policy
         self.executor = policy.executor
         self.option_step_limit = option_step_limit
         self.settings, self.failure_cost = settings, failure_cost
+        self.centre = centre_distance(policy.executor.library.partition)
 
     def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None:
         self.tile = torch.full_like(tile, -1)
@@ -190,7 +217,7 @@ class HRLController:
                 scores = scores.index_copy(0, idx, lookahead_scores(
                     self.policy, state.index_select(0, idx), tile.index_select(0, idx), st.lookahead, st.expand,
                     st.slack, self.option_step_limit, self.failure_cost))
-            chosen = scores.masked_fill(self.failed, float("inf")).argmin(1)
+            chosen = choose(scores.masked_fill(self.failed, float("inf")), self.centre, self.settings.centre_tie)
             self.goal = torch.where(decide, chosen, self.goal)
             self.age = torch.where(decide, 0, self.age)
             self.goals.append(int(self.goal[0]))

@@ -295,7 +295,7 @@ def test_paper_method_sweep_compares_with_the_paper(tmp_path):
     row, = _csv(sweep / "paper_method.csv")
     assert row["paper regret"] == "0.13" and row["paper speed-up"] == "10.0"
     hrl, flat = (next(j for j in jobs if j.method == m).results for m in ("qlearning", "flat"))
-    assert float(row["speed-up"]) == pytest.approx(flat["flat"]["cpu_s"] / hrl["hrl"]["cpu_s"], rel=1e-3)
+    assert float(row["speed-up"]) == pytest.approx(flat["flat"]["cpu_s"] / hrl["hrl"]["cpu_s"], rel=5e-3)  # the report gives 3 significant digits
     assert row["regret at most the paper's"].startswith(("yes", "no"))
 
 

@@ -117,6 +117,27 @@ def test_controller_settings_are_validated():
 
     for bad, match in (({"lookahead": 4}, "controller.lookahead must be 0, 1, 2 or 3"),
                        ({"expand": 0}, "controller.expand must be a positive integer"),
-                       ({"slack": -1}, "controller.slack must be an integer >= 0")):
+                       ({"slack": -1}, "controller.slack must be an integer >= 0"),
+                       ({"centre_tie": -0.5}, "controller.centre_tie must be a number of steps >= 0"),
+                       ({"centre_tie": "x"}, "controller.centre_tie must be a number of steps >= 0")):
         with pytest.raises(ConfigError, match=match):
             ControllerSettings(**bad)
+
+
+def test_centre_tie_takes_the_option_nearest_the_centre_among_near_ties():
+    """With ``centre_tie`` the controller takes, among options within that many steps of the best, the goal cell
+    nearest the lane's centre and straight on, and among equally central ones the least score; with 0 the least
+    score."""
+    from ta_torch.partition import Partition
+    from ta_torch.policy import centre_distance, choose
+
+    part = Partition(3, 3, 1)  # cells (bu, bh): 0 = (0, 0) ... 4 = (1, 1) the centre ... 8 = (2, 2)
+    centre = centre_distance(part)
+    assert centre.tolist() == [2, 1, 2, 1, 0, 1, 2, 1, 2]
+    scores = torch.tensor([[10.0, 10.2, 10.9, 11.0, 10.4, 12.0, 13.0, 10.1, 10.0],
+                           [10.0, 10.2, 10.9, 11.0, 10.6, 12.0, 13.0, 10.1, 10.0],
+                           [10.0, 10.2, 10.9, 11.0, 10.6, 12.0, 13.0, float("inf"), 10.0]])
+    assert choose(scores, centre, 0.0).tolist() == [0, 0, 0]
+    # row 0: the centre (10.4) is within 0.5; row 1: it is not, and of the one-block cells 7 (10.1) beats 1 (10.2);
+    # row 2: cell 7 is out (inf), so cell 1
+    assert choose(scores, centre, 0.5).tolist() == [4, 7, 1]
