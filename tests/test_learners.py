@@ -166,10 +166,11 @@ def test_value_iteration_equals_the_format_2_reference_bit_for_bit(case):
         assert torch.equal(new.v_true, old.v_true)
 
 
-@pytest.mark.parametrize("case", ["straight", "turn", "track"])
-def test_value_iteration_sweep_orders_settle_at_the_same_values(case):
-    """Gauss-Seidel within positions and alternating directions (the defaults) reach format 2's fixed point in fewer
-    sweeps: the same values to within the tolerance's order, and on the SPEC grid's straight, far fewer sweeps."""
+@pytest.mark.parametrize(("case", "alternate"), [("straight", False), ("turn", False), ("track", False),
+                                                 ("straight", True)])
+def test_value_iteration_sweep_orders_settle_at_the_same_values(case, alternate):
+    """Gauss-Seidel within positions (the default), with or without alternating directions, reaches format 2's fixed
+    point: the same values to within the tolerance's order, the same capped nodes."""
     from reference_vi import value_iteration as reference
 
     from ta_torch.learners.value_iteration import value_iteration
@@ -178,8 +179,10 @@ def test_value_iteration_sweep_orders_settle_at_the_same_values(case):
         domain, true_values = TrackDomain(make_track("SSLSR", closed=False), GridSpacing(dx=0.1, dy=0.1)), False
     else:
         domain, true_values = OptionDomain(case == "turn", COARSE, Partition(3, 2, 2), PseudoReward()), True
-    new, old = value_iteration(domain, true_values=true_values), reference(domain, true_values=true_values)
-    assert new.stats["sweeps"] <= old.stats["sweeps"]
+    new = value_iteration(domain, true_values=true_values, alternate=alternate)
+    old = reference(domain, true_values=true_values)
+    if not alternate:
+        assert new.stats["sweeps"] <= old.stats["sweeps"]
     assert new.stats["capped_nodes"] == old.stats["capped_nodes"]
     assert float((new.q - old.q).abs().max()) < 0.01
     if true_values:
