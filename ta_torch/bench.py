@@ -267,13 +267,11 @@ def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> 
     """Value iteration's two sweep orders on the option sets of ``partition`` and the flat baseline on ``track_name``:
     CPU seconds (this thread), sweeps, their ratio, and how far apart the values they settle at are (``spacing``: a
     ``GridSpacing``, the SPEC's by default)."""
-    import importlib
-
     from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain
     from ta_torch.learners.base import single_threaded_ops
+    from ta_torch.learners.value_iteration import value_iteration
     from ta_torch.partition import Partition, PseudoReward
 
-    vi = importlib.import_module("ta_torch.learners.value_iteration")  # the module (the package exports the function)
     spacing = spacing or GridSpacing()
     domains = [(f"options {kind}, {'x'.join(map(str, partition))}",
                 OptionDomain(kind == "L", spacing, Partition(*partition), PseudoReward()), True) for kind in "SL"]
@@ -285,7 +283,7 @@ def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> 
             results = {}
             for scheme, flags in (("default", {}), ("format2", {"stops_first": False, "alternate": False})):
                 start = time.thread_time()
-                results[scheme] = vi.value_iteration(domain, true_values=true_values, **flags)
+                results[scheme] = value_iteration(domain, true_values=true_values, **flags)
                 row[f"{scheme}_cpu_s"] = time.thread_time() - start
                 row[f"{scheme}_sweeps"] = results[scheme].stats["sweeps"]
             row["ratio"] = row["format2_cpu_s"] / row["default_cpu_s"]

@@ -274,7 +274,6 @@ class _Group:
                 self.follow = _Follow(fixed.action.index_select(0, nodes).long(), n_h, n_s, mirrored, true_values)
                 self.follow_mask = None if bool(follow.all()) else follow.repeat_interleave(hs).float()[:, None]
 
-
     def set_crashes(self, index: torch.Tensor, weight: torch.Tensor, n_s: int) -> None:
         """Find the group's rows that crash, from its rows' columns ``index (R, C)`` and weights: a crashed car
         keeps its position and heading at speed 0, so the row reads exactly the stopped node of the same position and
