@@ -26,6 +26,7 @@ ROW_BYTES = 4 * (8 + 4) + 8 * 40
 # Per (entry, option) of an option-model table in memory: outcome code, goal cell, next node (int32), offset (2 x
 # float32); and while a table is read, its compressed bytes beside it.
 OUTCOME_BYTES = 1 + 1 + 4 + 8
+SAMPLED_OUTCOME_BYTES = 4 * 8 + 8 + 3  # an outcome the DP reads: next state (float64), goal cell (long), three flags
 # A car of a batched learner: float64 states (current, next, resampled, local frames), corners and weights of
 # where it is and where it lands, masks and indices. Goal-independent.
 CAR_BYTES = 1024
@@ -152,9 +153,10 @@ def library_parts(spacing: GridSpacing, partition: Partition, learner=None) -> l
 def abstract_parts(spacing: GridSpacing, partition: Partition, abstract, track: Track | None = None) -> list[Part]:
     """The abstract stage's cars, or the DP's option model (the library it reads is counted in the library stage).
 
-    The DP keeps, for every distinct model entry it reads, a ``(G, G)`` table of onward values (every option's true
-    cost from each outcome). Their number is bounded by the samples the track's tiles keep (``samples_per_cell``
-    per goal cell) and by the 8 contexts' entry bands; ``track=None`` takes the bands' bound alone.
+    The DP keeps, until its backward pass, every option's outcome from each entry it samples (the next tile's state as
+    float64, the goal cell, the flags): their number is bounded by the samples the track's tiles keep
+    (``samples_per_cell`` per goal cell) and by the 8 contexts' entry bands; ``track=None`` takes the bands' bound
+    alone.
     """
     n_cars = getattr(abstract, "n_cars", None)
     if n_cars is not None:
@@ -169,7 +171,7 @@ def abstract_parts(spacing: GridSpacing, partition: Partition, abstract, track: 
     if track is not None and samples is not None:
         entries = min(entries, track.n_tiles * samples * g)
     fix = "fewer goal sets (partition.n_u, n_h, n_v) or fewer samples (abstract.samples_per_cell)"
-    parts = [Part("onward values of the model entries (G x G each)", entries * g * g * FLOAT, fix)]
+    parts = [Part("outcomes of the sampled model entries (G each)", entries * g * SAMPLED_OUTCOME_BYTES, fix)]
     if getattr(abstract, "precompute", False):
         # 8 context tables of (entry, option) outcomes over their whole entry bands, and one build batch
         parts += [Part("option model tables", 8 * band * g * OUTCOME_BYTES, GRID_FIX),
@@ -190,7 +192,7 @@ def check_memory(track: Track | None, spacing: GridSpacing, partition: Partition
         available: bytes available; None reads ``MemAvailable`` (and checks nothing where it cannot be read).
         learner: the low-level learner (its ``n_cars`` or ``chunk_nodes`` are counted); None assumes value
             iteration with the default chunks.
-        abstract: the abstract learner (its ``n_cars``, or the DP's option model and onward values), or None.
+        abstract: the abstract learner (its ``n_cars``, or the DP's option model and sampled outcomes), or None.
         hrl_track: the track of the hierarchical stage (bounds the DP's model entries), or None.
     Returns:
         ``{stage: bytes}`` of the stages switched on.

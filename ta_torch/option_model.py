@@ -39,7 +39,7 @@ import torch
 
 from ta_torch import sim, store
 from ta_torch.frames import TrackFrames
-from ta_torch.grid import UniformGrid
+from ta_torch.grid import Corners, UniformGrid
 from ta_torch.learners.base import map_workers, single_threaded_ops
 from ta_torch.library import KEYS, library_metadata, library_tensors
 from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
@@ -245,8 +245,8 @@ class ContextModel:
 
     def lookup(self, local: torch.Tensor, key: torch.Tensor) -> dict[str, torch.Tensor]:
         """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed,
-        skipped, cell (n, G)``, ``next (n, G, 4)`` (the next tile's option frame) and ``pos (n,)``, the rows to pass to
-        ``onward``."""
+        skipped, cell, next_key (n, G)`` (``next_key``: the next tile's grid node nearest the end state, long) and
+        ``pos (n,)``, the rows of the entries (``next_states`` gives the end states themselves)."""
         pos, found = self.outcomes.find(key)
         if not bool(found.all()):
             new = (~found).nonzero().flatten()
@@ -256,29 +256,45 @@ class ContextModel:
             pos, found = self.outcomes.find(key)
         code = self.outcomes.get("code", pos)
         out = {"finished": code == FINISHED, "failed": code == FAILED, "skipped": code == SKIPPED,
-               "cell": self.outcomes.get("cell", pos).long(), "next": self._next(pos), "pos": pos}
+               "cell": self.outcomes.get("cell", pos).long(), "next_key": self.outcomes.get("next_key", pos).long(),
+               "pos": pos}
         return out
 
-    def _next(self, pos: torch.Tensor) -> torch.Tensor:
+    def next_states(self, pos: torch.Tensor) -> torch.Tensor:
         """``(n, G, 4)`` float64 end states of rows ``pos`` in the next tile's option frame."""
         key = self.outcomes.get("next_key", pos)
         offset = self.outcomes.get("next_offset", pos)
         return decode_state(key.reshape(-1), offset.reshape(-1, 2), self.next_set.grid).view(*key.shape, 4)
 
-    def onward(self, pos: torch.Tensor) -> torch.Tensor:
-        """``(n, G, G)``: every option's true cost from each outcome of rows ``pos`` (``inf`` where the option
-        does not go on into the next tile). Computed once per row and kept for the rest of the run."""
-        rows, found = self._onward.find(pos)
-        if not bool(found.all()):
-            new = torch.unique(pos[~found])
-            going = (self.outcomes.get("code", new) == GOING).reshape(-1)
-            onward = torch.full((len(new) * self.n_goals, self.n_goals), float("inf"))
-            if self.track.n_tiles > 1 and bool(going.any()):
-                local = self._next(new).reshape(-1, 4)[going]
-                onward[going] = self.next_set.true_costs_all_goals(local)
-            self._onward.append(new, {"onward": onward.view(len(new), self.n_goals, self.n_goals)})
-            rows, found = self._onward.find(pos)
-        return self._onward.get("onward", rows)
+    def landings(self, out: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``(m,)`` where the ``m`` options of ``lookup``'s ``out`` that went on (``going_on``, in flat order) landed:
+        ``cell * N + node``, their goal cell and the next tile's nearest grid node (of ``N``)."""
+        going = going_on(out).reshape(-1)
+        return out["cell"].reshape(-1)[going] * self.next_set.grid.n_nodes + out["next_key"].reshape(-1)[going]
+
+    def best_onward(self, out: dict[str, torch.Tensor], following: torch.Tensor, landed=None) -> torch.Tensor:
+        """``(n, G)``: the value of going on after each option from the entries of ``lookup``'s ``out``, for the next
+        tile's completion values ``following (n_cells, G)``: ``V_g*(s') + following[c', g*]`` at its outcome's goal
+        cell ``c'`` and end state ``s'``, where ``g*`` is the option that minimises ``V_g'(n') + following[c', g']`` at
+        the grid node ``n'`` nearest ``s'`` (the state the next tile's model samples start from); ``inf`` where the
+        option did not go on. The min over the options is taken once per landing (cell and node), and only ``g*`` is
+        interpolated at ``s'``. ``landed``: the distinct ``landings`` and the index of each outcome's, when the caller
+        has them already."""
+        n, g = out["cell"].shape
+        result = torch.full((n * g,), float("inf"))
+        going = going_on(out).reshape(-1).nonzero().flatten()
+        if len(going) and self.track.n_tiles > 1:
+            nodes, opts = self.next_set.grid.n_nodes, self.next_set
+            pair, inverse = landed if landed is not None else torch.unique(self.landings(out), return_inverse=True)
+            costs = opts.true_costs_at_nodes(torch.remainder(pair, nodes))  # (U, G)
+            best = (costs + following.index_select(0, torch.div(pair, nodes, rounding_mode="floor"))).argmin(1)
+            option = best.index_select(0, inverse)  # (m,) g* of each outcome that went on
+            offset = self.outcomes.get("next_offset", out["pos"]).reshape(-1, 2).index_select(0, going)
+            corners = decode_corners(out["next_key"].reshape(-1).index_select(0, going), offset, opts.grid)
+            cell = out["cell"].reshape(-1).index_select(0, going)
+            value = opts.true_costs_of(corners, option) + following.view(-1).index_select(0, cell * g + option)
+            result.index_copy_(0, going, value)  # distinct outcomes: a plain write
+        return result.view(n, g)
 
     # -- files --------------------------------------------------------------------------------------------
 
@@ -472,6 +488,32 @@ def decode_state(key: torch.Tensor, offset: torch.Tensor, grid: UniformGrid) -> 
     return torch.stack([x, y, heading, speed], 1)
 
 
+def decode_corners(key: torch.Tensor, offset: torch.Tensor, grid: UniformGrid) -> Corners:
+    """``grid.locate(decode_state(key, offset, grid))`` for a grid that interpolates x and y and looks heading and speed
+    up (``exact``), straight from the node and the offset (the same corners; weights up to float rounding)."""
+    if tuple(grid.exact) != (False, False, True, True):
+        return grid.locate(decode_state(key, offset, grid))
+    key = key.long()
+    plane = grid.size[2] * grid.size[3]  # x and y strides: nodes per (x, y) position, per x row
+    iy = torch.div(key, plane, rounding_mode="floor") % grid.size[1]
+    ix = torch.div(key, plane * grid.size[1], rounding_mode="floor")
+    base = key - (ix * grid.size[1] + iy) * plane  # the heading and speed part of the flat index
+    lows, fracs = [], []
+    for d, i in ((0, ix), (1, iy)):  # as grid.locate: clamped to the grid, the top cell's upper node for the last
+        t = (i.double() + offset[:, d].double() / grid.spacing[d]).clamp(0, grid.size[d] - 1)
+        i0 = torch.floor(t).clamp(max=max(grid.size[d] - 2, 0))
+        lows.append(i0.long())
+        fracs.append(t - i0)
+    x1 = (lows[0] + 1).clamp(max=grid.size[0] - 1)
+    y1 = (lows[1] + 1).clamp(max=grid.size[1] - 1)
+    stride = grid.size[1] * plane
+    index = torch.stack([base + lows[0] * stride + lows[1] * plane, base + lows[0] * stride + y1 * plane,
+                         base + x1 * stride + lows[1] * plane, base + x1 * stride + y1 * plane], 1)
+    fx, fy = fracs
+    weight = torch.stack([(1 - fx) * (1 - fy), (1 - fx) * fy, fx * (1 - fy), fx * fy], 1)
+    return Corners(index, weight)
+
+
 def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
     """Options that went on into the next tile: neither finished, failed nor skipped."""
     return ~out["finished"] & ~out["failed"] & ~out["skipped"]
@@ -537,12 +579,13 @@ def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSetting
                     "bytes": size}
 
 
-def first_of_each(key: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Distinct keys and the index of the first occurrence of each."""
-    unique, inverse = torch.unique(key, return_inverse=True)
+def first_of_each(key: torch.Tensor, inverse: bool = False):
+    """Distinct keys and the index of the first occurrence of each (and, with ``inverse``, the index of each key's
+    distinct key)."""
+    unique, where = torch.unique(key, return_inverse=True)
     first = torch.full((len(unique),), len(key), dtype=torch.long).scatter_reduce_(
-        0, inverse, torch.arange(len(key)), reduce="amin")
-    return unique, first
+        0, where, torch.arange(len(key)), reduce="amin")  # the least index of repeated keys
+    return (unique, first, where) if inverse else (unique, first)
 
 
 __all__ = [
@@ -551,6 +594,7 @@ __all__ = [
     "ModelSettings",
     "OptionModelError",
     "build_tables",
+    "decode_corners",
     "decode_state",
     "encode_state",
     "entry_band",

@@ -239,14 +239,27 @@ class OptionSet:
     def true_costs_all_goals(self, local: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` every option's true cost at option-frame states ``(N, 4)``: one ``(C, G)`` gather and a
         batched ``(1, C) @ (C, G)`` product per state (the same values as ``grid.interpolate`` on ``v_true``)."""
-        if self._true_rows is None:
-            self._true_rows = self.v_true.row_of(self.grid.n_nodes)
         corners = self.grid.locate(local)
         n, c = corners.index.shape
-        g = self.n_goals  # explicit: an empty batch has no size to infer
-        rows = self.v_true.padded.index_select(0, self._true_rows.index_select(0, corners.index.reshape(-1)))
-        rows = rows.view(n, c, g)
-        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, g)
+        rows = self.true_costs_at_nodes(corners.index.reshape(-1)).view(n, c, self.n_goals)
+        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, self.n_goals)
+
+    def true_costs_of(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        """``(N,)`` the true cost of option ``goal[i]`` at the state with corners ``corners`` ``(N, C)`` (``grid.locate``
+        of option-frame states): ``true_costs_all_goals`` of that option alone, up to float rounding."""
+        if self._true_rows is None:
+            self._true_rows = self.v_true.row_of(self.grid.n_nodes)
+        n, c = corners.index.shape
+        rows = self._true_rows.index_select(0, corners.index.reshape(-1)).view(n, c)
+        values = self.v_true.padded.view(-1).index_select(0, (rows * self.n_goals + goal[:, None]).view(-1)).view(n, c)
+        return (values * corners.weight.to(values.dtype)).sum(1)
+
+    def true_costs_at_nodes(self, node: torch.Tensor) -> torch.Tensor:
+        """``(N, G)`` every option's true cost at grid nodes ``node (N,)``: the stored values (the cap at nodes the set
+        does not hold)."""
+        if self._true_rows is None:
+            self._true_rows = self.v_true.row_of(self.grid.n_nodes)
+        return self.v_true.padded.index_select(0, self._true_rows.index_select(0, node))
 
 
 @dataclass

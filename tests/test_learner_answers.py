@@ -18,7 +18,7 @@ from libraries import small_library, speed_library
 from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.evaluate import drive
 from ta_torch.frames import TrackFrames
-from ta_torch.option_model import ContextModel, ModelSettings, entry_band
+from ta_torch.option_model import ContextModel, ModelSettings, entry_band, going_on, snap
 from ta_torch.options import OptionExecutor, run_options
 from ta_torch.policy import HRLController
 from ta_torch.sim import start_states
@@ -84,19 +84,31 @@ def test_the_dps_predicted_cost_is_the_lap_it_drives():
 def test_the_onward_values_the_dp_reads_are_true_costs_not_pseudo_costs():
     """Broken on purpose by having the option model's onward values read the pseudo-reward-polluted values (the
     least action cost of ``q``) instead of the true costs ``v_true``: the two differ by the pseudo-reward wherever
-    an option cannot reach its own cell, and the DP must read the true ones (SPEC section 4)."""
+    an option cannot reach its own cell, and the DP must read the true ones (SPEC section 4): of the option best at
+    the node nearest each outcome, valued at the outcome itself, plus the next tile's completion value of its cell."""
     library = small_library()
     model = ContextModel("SS", library, ModelSettings())
     local, key = entry_band(model.grid)
     out = model.lookup(local[:300], key[:300])
-    onward = model.onward(out["pos"])  # (n, G, G): option g', after option g
-    going = ~out["finished"] & ~out["failed"] & ~out["skipped"]
-    nxt = out["next"][going]  # next tile's option-frame states, (m, 4)
-    expected = library.sets["S"].true_costs_all_goals(nxt)
-    assert torch.allclose(onward[going], expected, atol=1e-4)
+    g = library.n_goals
+    going = going_on(out)
+    nxt = model.next_states(out["pos"])[going]  # the next tile's option-frame end states, (m, 4)
+    expected = library.sets["S"].true_costs_all_goals(nxt)  # (m, G)
+    for j in range(g):  # only option j goes on cheaply: the onward value is its true cost
+        following = torch.full((g, g), 1e4)
+        following[:, j] = 0.0
+        assert torch.allclose(model.best_onward(out, following)[going], expected[:, j], atol=1e-4)
+    # in general: the option best at the nearest node, valued at the end state, with its completion value
+    following = torch.rand(g, g, generator=torch.Generator().manual_seed(0)) * 20
+    at_node = library.sets["S"].true_costs_all_goals(snap(nxt, library.sets["S"].grid)[0])
+    best = (at_node + following[out["cell"][going]]).argmin(1, keepdim=True)
+    onward = model.best_onward(out, following)
+    want = (expected + following[out["cell"][going]]).gather(1, best)[:, 0]
+    assert torch.allclose(onward[going], want, atol=1e-4)
+    assert bool(torch.isinf(onward[~going]).all())
     corners = library.sets["S"].grid.locate(nxt)
     policy = library.sets["S"].policy  # the interpolated action costs execution reads, least over the actions
-    polluted = torch.stack([policy.costs(corners, torch.full((len(nxt),), g)).amin(-1) for g in range(3)], 1)
+    polluted = torch.stack([policy.costs(corners, torch.full((len(nxt),), j)).amin(-1) for j in range(g)], 1)
     assert float((polluted - expected).abs().max()) > 4.0  # the pseudo-reward (5 a block) shows somewhere
 
 

@@ -96,19 +96,20 @@ def test_ten_billion_cars_are_terabytes_not_a_crash():
         check_memory(tiny(), GridSpacing(dx=0.25, dy=0.25), None, available=24 * GiB, learner=QLearning(n_cars=10**10))
 
 
-def test_the_dp_estimate_counts_its_onward_values_per_model_entry():
-    """The DP keeps a (G, G) table of onward values per distinct model entry: the estimate grows with G squared and
+def test_the_dp_estimate_counts_its_sampled_outcomes_per_model_entry():
+    """The DP keeps G outcomes per sampled model entry until its backward pass: the estimate grows with G squared and
     with the track (its tiles bound the entries), and a budget below it refuses the stage."""
     from ta_torch.abstract import AbstractDP
-    from ta_torch.memory import abstract_parts
+    from ta_torch.memory import SAMPLED_OUTCOME_BYTES, abstract_parts
 
-    def onward(partition, track):
+    def outcomes(partition, track):
         parts = abstract_parts(SPEC_GRID, partition, AbstractDP(), track)
-        return next(p.bytes for p in parts if p.what.startswith("onward values"))
+        return next(p.bytes for p in parts if p.what.startswith("outcomes of the sampled"))
 
     samples = AbstractDP().samples_per_cell
-    assert onward(PAPER, m4()) == 54 * samples * 100 * 100 * 100 * 4  # (tiles x samples x G entries) x G x G float32
-    assert onward(Partition(7, 7, 4), m4()) > 3 * onward(PAPER, m4())
-    assert onward(PAPER, tiny()) < onward(PAPER, m4())
-    with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*onward values"):
-        check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=4.5 * GiB, abstract=AbstractDP(), hrl_track=m4())
+    assert outcomes(PAPER, m4()) == 54 * samples * 100 * 100 * SAMPLED_OUTCOME_BYTES  # (tiles x samples x G) x G
+    assert outcomes(Partition(7, 7, 4), m4()) > 3 * outcomes(PAPER, m4())
+    assert outcomes(PAPER, tiny()) < outcomes(PAPER, m4())
+    with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*outcomes of the sampled"):
+        check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=1.5 * GiB, abstract=AbstractDP(samples_per_cell=32),
+                     hrl_track=m4())

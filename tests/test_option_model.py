@@ -18,6 +18,9 @@ from ta_torch.option_model import (
     ContextModel,
     ModelSettings,
     OptionModelError,
+    decode_corners,
+    decode_state,
+    encode_state,
     entry_band,
     going_on,
     model_dir,
@@ -153,6 +156,26 @@ def test_all_goal_true_costs_equal_the_executors():
         tile = torch.full((500,), k, dtype=torch.long)
         expected = OptionExecutor(library, frames).true_costs(frames.to_world(local, tile), tile)
         assert torch.allclose(library.sets[kind].true_costs_all_goals(local), expected, atol=1e-4)
+
+
+@pytest.mark.parametrize("kind", ["S", "L"])
+def test_corners_decoded_from_node_and_offset_equal_the_grids(kind):
+    """The DP reads each outcome's true cost at its stored node and offset: the corners the grid locates, from states
+    anywhere in the tile, the edges and beyond them included (clamped like ``grid.locate``)."""
+    library = small_library()
+    grid, opts = library.sets[kind].grid, library.sets[kind]
+    gen = torch.Generator().manual_seed(2)
+    nodes = grid.node_coords()
+    local = nodes[torch.randint(0, len(nodes), (4000,), generator=gen)].clone()
+    local[:, :2] += (torch.rand(4000, 2, generator=gen, dtype=torch.float64) - 0.5) * 3 * torch.tensor(grid.spacing[:2])
+    key, offset = encode_state(local, grid)
+    expected = grid.locate(decode_state(key, offset, grid))
+    corners = decode_corners(key, offset, grid)
+    assert torch.equal(corners.index, expected.index)
+    assert torch.allclose(corners.weight, expected.weight, atol=1e-12, rtol=0)
+    goal = torch.randint(0, library.n_goals, (4000,), generator=gen)
+    costs = opts.true_costs_all_goals(decode_state(key, offset, grid)).gather(1, goal[:, None])[:, 0]
+    assert torch.allclose(opts.true_costs_of(corners, goal), costs, atol=1e-4)
 
 
 def test_contexts_built_from_one_shared_run_equal_contexts_simulated_alone():

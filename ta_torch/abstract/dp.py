@@ -3,9 +3,10 @@
 Forward, tile by tile from the start: every option's outcome is read from up to ``samples_per_cell`` entry
 states of each goal cell reached so far (tile 0: the start state); the outcomes give the next tile's entry
 states. Backward, from the finish: ``C(k, c, g)`` is the mean over the samples of cell ``c`` of
-``min_g' V_g'(f_{k+1}(s')) + C(k + 1, c', g')`` at each outcome ``(c', s')`` of ``g`` (0 past the finish,
-``failure_cost`` when the option is cut off). A track only leads forward, so one backward pass solves the
-sampled model exactly (the fixed point Algorithm 1 approaches by sampling).
+``min_g' V_g'(n') + C(k + 1, c', g')`` at each outcome ``(c', s')`` of ``g``, where ``n'`` is the grid node
+nearest ``f_{k+1}(s')``: the state the next tile's model samples start from (0 past the finish, ``failure_cost``
+when the option is cut off). A track only leads forward, so one backward pass solves the sampled model exactly
+(the fixed point Algorithm 1 approaches by sampling).
 
 Relativisation pays twice here. Model samples are snapped to the value grid's nodes, and an option's
 outcome from a local entry state depends only on the tile's *context* (``option_model``). So the outcomes
@@ -27,6 +28,7 @@ from ta_torch.option_model import (
     ContextModel,
     ModelSettings,
     OptionModelError,
+    decode_state,
     first_of_each,
     going_on,
     snap,
@@ -87,13 +89,14 @@ class AbstractDP:
         """The stored option model this learner reads: ``outcome_settings``, or None without ``precompute``."""
         return self.outcome_settings if self.precompute else None
 
-    def _keep(self, cell: torch.Tensor, key: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        """Indices of distinct keys, at most ``samples_per_cell`` random ones per cell."""
-        _, first = first_of_each(key)
+    def _keep(self, cell: torch.Tensor, key: torch.Tensor, gen: torch.Generator):
+        """Indices of distinct keys, at most ``samples_per_cell`` random ones per cell; and the distinct keys and the
+        index of each key's."""
+        unique, first, inverse = first_of_each(key, inverse=True)
         order = first[torch.randperm(len(first), generator=gen)]
         cell_sorted, perm = torch.sort(cell[order], stable=True)
         rank = torch.arange(len(order)) - torch.searchsorted(cell_sorted, cell_sorted, side="left")
-        return order[perm[rank < self.samples_per_cell]]
+        return order[perm[rank < self.samples_per_cell]], (unique, inverse)
 
     def learn(self, track: Track, library: OptionLibrary, model: dict[str, ContextModel] | None = None,
               log=no_log) -> AbstractResult:
@@ -129,22 +132,29 @@ class AbstractDP:
             out = ctx.lookup(local, key)
             simulated += ctx.online - online
             read.setdefault(name, []).append(key)
-            model.append((cell, out, ctx))
             going = going_on(out).reshape(-1)
             if k + 1 == n_tiles or not bool(going.any()):
+                model.append((cell, out, ctx, None))
                 break
             nxt_grid = library.sets["S" if track.tiles[k + 1] == "S" else "L"].grid
-            nxt, nkey = snap(out["next"].reshape(-1, 4)[going], nxt_grid, self.snap_cells)
             ncell = out["cell"].reshape(-1)[going]
-            keep = self._keep(ncell, nkey + ncell * nxt_grid.n_nodes, gen)
-            local, cell = nxt[keep], ncell[keep]
+            if self.snap_cells == 1:  # the snapped end state is the stored nearest node: decode only the kept ones
+                landings = ctx.landings(out)  # cell * nodes + node: the keys of the next tile's samples
+                keep, landed = self._keep(ncell, landings, gen)
+                local = decode_state(torch.remainder(landings[keep], nxt_grid.n_nodes), torch.zeros(len(keep), 2),
+                                     nxt_grid)
+            else:
+                nxt, nkey = snap(ctx.next_states(out["pos"]).reshape(-1, 4)[going], nxt_grid, self.snap_cells)
+                keep, _ = self._keep(ncell, nkey + ncell * nxt_grid.n_nodes, gen)
+                local, landed = nxt[keep], None
+            model.append((cell, out, ctx, landed))
+            cell = ncell[keep]
             log("model_samples", len(keep), k)
         for k in reversed(range(len(model))):  # backward: exact on the sampled model
-            cell_k, out, ctx = model[k]
+            cell_k, out, ctx, landed = model[k]
             n = len(cell_k)
             if k + 1 < n_tiles:
-                rows = completion[k + 1].index_select(0, out["cell"].reshape(-1)).view(n, n_goals, n_goals)
-                target = (ctx.onward(out["pos"]) + rows).amin(-1)  # (n, G, G) for this tile only
+                target = ctx.best_onward(out, completion[k + 1], landed)  # (n, G)
             else:
                 target = torch.zeros(n, n_goals)
             target = torch.where(out["finished"], 0.0, target)
