@@ -12,7 +12,6 @@ neighbouring node indices; ``f`` := the weight of ``i1`` (``1 - f`` that of ``i0
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -133,18 +132,25 @@ def locate(
         else:
             lows.append(i0), highs.append(i1), fracs.append(f)
     strides = _strides(size)
-    base = sum(lows[d] * strides[d] for d in range(len(lows)) if fracs[d] is None)
-    interp = [d for d in range(len(lows)) if fracs[d] is not None]
-    indices, weights = [], []
-    for corner in itertools.product((0, 1), repeat=len(interp)):  # the only Python loop: over corners
-        index = base
-        weight = torch.ones_like(coords[:, 0])
-        for bit, d in zip(corner, interp):
-            index = index + (highs[d] if bit else lows[d]) * strides[d]
-            weight = weight * (fracs[d] if bit else 1.0 - fracs[d])
-        indices.append(index)
-        weights.append(weight)
-    return Corners(torch.stack(indices, dim=1), torch.stack(weights, dim=1))
+    exact_dims = [d for d in range(len(lows)) if fracs[d] is None]
+    base = None
+    for d in exact_dims:
+        term = lows[d] * strides[d]
+        base = term if base is None else base + term
+    # corners in ``itertools.product((0, 1), ...)`` order over the interpolated dimensions (the first one's bit
+    # most significant), built by broadcasting: one (N, 2) pair of node offsets and weights per dimension
+    index = (torch.zeros_like(lows[0]) if base is None else base)[:, None]
+    weight = None
+    for d in range(len(lows)):
+        if fracs[d] is None:
+            continue
+        pair = torch.stack([lows[d] * strides[d], highs[d] * strides[d]], dim=1)  # (N, 2)
+        index = (index[:, :, None] + pair[:, None, :]).flatten(1)
+        w = torch.stack([1.0 - fracs[d], fracs[d]], dim=1)
+        weight = w if weight is None else (weight[:, :, None] * w[:, None, :]).flatten(1)
+    if weight is None:  # every dimension exact: one corner
+        weight = torch.ones_like(coords[:, :1])
+    return Corners(index, weight)
 
 
 def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | None = None) -> torch.Tensor:

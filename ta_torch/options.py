@@ -30,7 +30,7 @@ import torch
 
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.grid import UniformGrid
+from ta_torch.grid import Corners, UniformGrid, locate
 from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
@@ -80,6 +80,18 @@ class Table:
             self._padded, self._values, self._load = out, None, None
         return self._padded
 
+    def place(self, out: torch.Tensor) -> None:
+        """Hold the padded values in ``out``, an ``(R + 1, *F)`` float32 tensor (a slice of a buffer shared with other
+        tables, ``MergedTables``): read into it where not read yet, else copied there."""
+        if self._padded is not None:
+            out.copy_(self._padded)
+        elif self._values is not None:
+            out[:-1] = self._values
+        else:
+            self._load(out[:-1])
+        out[-1] = CAP
+        self._padded, self._values, self._load = out, None, None
+
     def row_of(self, n_nodes: int) -> torch.Tensor:
         """``(n_nodes,)`` long: every node's row, ``R`` (the cap row) for nodes the table does not hold."""
         out = torch.full((n_nodes,), self.shape[0], dtype=torch.long)
@@ -100,7 +112,8 @@ class _SuccessorTable:
         held = torch.zeros(grid.n_nodes, dtype=torch.bool)
         held[table.nodes] = True
         succ[~held] = grid.n_nodes  # nodes not held: cap costs
-        self.action_index = rows[succ] * self.g  # (M, 9) long
+        self.action_rows = rows[succ]  # (M, 9) long
+        self.action_index = self.action_rows * self.g
 
     def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
         """``(N, 9)`` interpolated action costs of cars with corners ``(N, C)`` following goals ``goal (N,)``."""
@@ -124,10 +137,13 @@ class SuccessorPolicy:
     def tables(self) -> dict[str, Table]:
         return {"succ": self.succ}
 
-    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+    def successor_table(self) -> _SuccessorTable:
         if self._tables is None:
             self._tables = _SuccessorTable(self.grid, self.succ)
-        return self._tables.costs(corners, goal)
+        return self._tables
+
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
+        return self.successor_table().costs(corners, goal)
 
 
 class AirportsPolicy:
@@ -264,6 +280,13 @@ class OptionLibrary:
     sets: dict[str, OptionSet]
     stats: dict = field(default_factory=dict)
     fingerprint: str | None = None
+    _merged: MergedTables | None = field(default=None, repr=False, compare=False)
+
+    def merged(self) -> MergedTables:
+        """Both sets' tables in one numbering (``MergedTables``; requires ``MergedTables.supports``), kept."""
+        if self._merged is None:
+            self._merged = MergedTables(self.sets)
+        return self._merged
 
     @property
     def n_goals(self) -> int:
@@ -272,6 +295,10 @@ class OptionLibrary:
     def read(self, kinds=TILE_KINDS, names: tuple[str, ...] | None = None) -> None:
         """Read (and check and decompress) now the tables of the option sets of ``kinds`` not read yet: all of them,
         or those ``names`` (``"v_true"``: the true costs alone)."""
+        if all(k in kinds for k in TILE_KINDS) and MergedTables.supports(self.sets):
+            for name in ("succ", "v_true"):  # both sets' tables read into one buffer each (no copy later)
+                if names is None or name in names:
+                    self.merged().part(name)
         for kind in kinds:
             for name, table in self.sets[kind].tables().items():
                 if names is None or name in names:
@@ -402,6 +429,97 @@ def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoRewa
     return OptionLibrary(spacing, partition, pseudo, learner.describe(), sets, stats)
 
 
+class MergedTables:
+    """Both option sets of a library in one numbering, so that a batch of cars on straights and turns reads each
+    table in one gather (``OptionExecutor``): the nodes of "S" then those of "L" (``node_offset``), and the rows of
+    each set's padded table (its cap row included) likewise, in one buffer that the sets' ``Table`` objects hold
+    too (no copy where placed before they are read, ``OptionLibrary.read``). The same numbers and the same
+    arithmetic as each set's own tables, bit for bit; only where both sets act on successor values over grids that
+    differ in size alone (``supports``).
+
+    Attributes:
+        size: ``(2, d)`` long grid sizes of "S" and "L"; node_offset: ``(2,)`` long.
+    """
+
+    def __init__(self, sets: dict[str, OptionSet]):
+        self.sets = sets
+        straight, turn = sets["S"], sets["L"]
+        self.grid = straight.grid
+        self.size = torch.tensor([straight.grid.size, turn.grid.size])
+        self.node_offset = torch.tensor([0, straight.grid.n_nodes])
+        self.n_goals = straight.n_goals
+        self._parts: dict[str, torch.Tensor] = {}
+        self._action_rows: torch.Tensor | None = None
+        self._true_rows: torch.Tensor | None = None
+
+    @staticmethod
+    def supports(sets: dict[str, OptionSet]) -> bool:
+        """Whether both sets act on successor values over grids that differ in size alone, with as many goals."""
+        if not all(k in sets for k in TILE_KINDS):
+            return False
+        straight, turn = sets["S"], sets["L"]
+        a, b = straight.grid, turn.grid
+        return (isinstance(straight.policy, SuccessorPolicy) and isinstance(turn.policy, SuccessorPolicy)
+                and straight.n_goals == turn.n_goals
+                and (a.low, a.spacing, a.periodic, a.exact) == (b.low, b.spacing, b.periodic, b.exact))
+
+    def part(self, name: str) -> torch.Tensor:
+        """``(R_S + 1 + R_L + 1, G)``: table ``name`` ("succ" or "v_true") of both sets, back to back, placed in one
+        buffer on first use (``Table.place``)."""
+        if name not in self._parts:
+            tables = [self.sets[k].tables()[name] for k in TILE_KINDS]
+            out = torch.empty(sum(t.shape[0] + 1 for t in tables), *tables[0].shape[1:])
+            start = 0
+            for t in tables:  # a loop over the two tile types
+                t.place(out[start:start + t.shape[0] + 1])
+                start += t.shape[0] + 1
+            self._parts[name] = out
+        return self._parts[name]
+
+    @property
+    def action_rows(self) -> torch.Tensor:
+        """``(M_S + M_L, 9)`` long: the successor row of every node and action (``_SuccessorTable``), merged."""
+        if self._action_rows is None:
+            self.part("succ")
+            first = self.sets["S"].policy.succ.shape[0] + 1
+            rows = [self.sets[k].policy.successor_table().action_rows for k in TILE_KINDS]
+            self._action_rows = torch.cat([rows[0], rows[1] + first])
+        return self._action_rows
+
+    @property
+    def true_rows(self) -> torch.Tensor:
+        """``(M_S + M_L,)`` long: the row of every node in the merged true costs."""
+        if self._true_rows is None:
+            straight, turn = self.sets["S"], self.sets["L"]
+            self._true_rows = torch.cat([straight.v_true.row_of(straight.grid.n_nodes),
+                                         turn.v_true.row_of(turn.grid.n_nodes) + straight.v_true.shape[0] + 1])
+        return self._true_rows
+
+    def locate(self, local: torch.Tensor, turn: torch.Tensor) -> Corners:
+        """Corners ``(N, C)`` in the merged node numbering of option-frame states ``(N, 4)`` on tiles of type
+        ``turn (N,)`` (long, 1 for "L")."""
+        g = self.grid
+        corners = locate(local, g.low, g.spacing, self.size.index_select(0, turn), g.periodic, g.exact)
+        return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
+
+    def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
+        """``(N, 9)`` interpolated action costs of goals ``goal (N,)`` (``_SuccessorTable.costs``)."""
+        n, c = corners.index.shape
+        values = self.part("succ")
+        index = self.action_rows.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
+        index = index.mul_(values.shape[1]).add_(goal.view(n, 1, 1))
+        q = values.view(-1).index_select(0, index.view(-1)).view(n, c, N_ACTIONS)
+        q = q.add_(1.0).clamp_(max=CAP)
+        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+
+    def true_costs(self, corners: Corners) -> torch.Tensor:
+        """``(N, G)`` every option's true cost (``OptionSet.true_costs_all_goals``)."""
+        n, c = corners.index.shape
+        rows = self.part("v_true").index_select(0, self.true_rows.index_select(0, corners.index.reshape(-1)))
+        rows = rows.view(n, c, self.n_goals)
+        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, self.n_goals)
+
+
 class OptionExecutor:
     """Runs options of a library on a track's tiles, batched over cars of mixed tile types."""
 
@@ -410,6 +528,10 @@ class OptionExecutor:
         self.frames = frames
         self.sim = TrackSim(frames.track)
         self.kind_of_tile = frames.is_turn(torch.arange(frames.track.n_tiles))  # True -> "L" set
+        self._turn_code = self.kind_of_tile.long()
+        both = bool(self.kind_of_tile.any()) and not bool(self.kind_of_tile.all())
+        # a track of both tile types reads both sets' tables in one gather each (bit for bit the same numbers)
+        self.merged = library.merged() if both and MergedTables.supports(library.sets) else None
 
     def _by_kind(self, tile: torch.Tensor):
         """``(option set, index of its cars or None for all)`` for each tile type present."""
@@ -424,6 +546,8 @@ class OptionExecutor:
     def true_costs(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` true cost ``V_g(f_k(s))`` of every option at cars' states."""
         local = self.frames.to_local(state, tile)
+        if self.merged is not None:
+            return self.merged.true_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)))
         out = torch.empty(state.shape[0], self.library.n_goals, dtype=torch.float32)
         for opts, idx in self._by_kind(tile):
             values = opts.true_costs_all_goals(local if idx is None else local.index_select(0, idx))
@@ -436,8 +560,11 @@ class OptionExecutor:
     def act(self, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """Track actions ``(N,)`` of cars following option ``goal (N,)`` (in the option frame's numbering)."""
         local = self.frames.to_local(state, tile)
-        action = torch.empty(state.shape[0], dtype=torch.long)
         crash_ahead = self.sim.crash_ahead(state, tile)  # on the track: past the exit it depends on the next tile
+        if self.merged is not None:
+            costs = self.merged.action_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)), goal)
+            return recode_action(greedy(costs, local[:, 3], crash_ahead), self.frames.mirror(tile))
+        action = torch.empty(state.shape[0], dtype=torch.long)
         for opts, idx in self._by_kind(tile):
             part = local if idx is None else local.index_select(0, idx)
             g = goal if idx is None else goal.index_select(0, idx)

@@ -164,3 +164,68 @@ def test_entry_sums_reduce_repeated_entries_like_a_loop():
         assert torch.allclose(total[j], weight[mine].sum())
         assert torch.allclose(sums[..., j], (values[..., mine] * weight[mine]).sum(-1), atol=1e-5)
     assert len(unique) == len({e for e, w in zip(entry.tolist(), weight.tolist()) if w > 0})
+
+
+def _corners_by_loop(coords, low, spacing, size, periodic, exact):
+    """The plain form of ``locate``'s corners: a loop over corners in ``itertools.product`` order."""
+    import itertools
+
+    from ta_torch.grid import _strides
+
+    per_query = isinstance(size, torch.Tensor)
+    lows, highs, fracs = [], [], []
+    for d in range(coords.shape[1]):
+        n = size[:, d] if per_query else size[d]
+        t = (coords[:, d] - low[d]) / spacing[d]
+        if periodic[d]:
+            t = torch.remainder(t, n)
+            i0 = torch.floor(t)
+            f = t - i0
+            i0 = torch.remainder(i0, n).long()
+            i1 = torch.remainder(i0 + 1, n)
+        else:
+            t = torch.minimum(t.clamp(min=0), n - 1) if per_query else t.clamp(0, n - 1)
+            top = torch.clamp(n - 2, min=0) if per_query else max(n - 2, 0)
+            i0 = torch.minimum(torch.floor(t), top) if per_query else torch.floor(t).clamp(max=top)
+            f = t - i0
+            i0 = i0.long()
+            i1 = torch.minimum(i0 + 1, n - 1) if per_query else (i0 + 1).clamp(max=n - 1)
+        if exact[d]:
+            near = torch.where(f >= 0.5, i1, i0)
+            lows.append(near), highs.append(near), fracs.append(None)
+        else:
+            lows.append(i0), highs.append(i1), fracs.append(f)
+    strides = _strides(size)
+    base = sum(lows[d] * strides[d] for d in range(len(lows)) if fracs[d] is None)
+    interp = [d for d in range(len(lows)) if fracs[d] is not None]
+    indices, weights = [], []
+    for corner in itertools.product((0, 1), repeat=len(interp)):
+        index = base
+        weight = torch.ones_like(coords[:, 0])
+        for bit, d in zip(corner, interp):
+            index = index + (highs[d] if bit else lows[d]) * strides[d]
+            weight = weight * (fracs[d] if bit else 1.0 - fracs[d])
+        indices.append(index + torch.zeros_like(lows[0]))
+        weights.append(weight)
+    return torch.stack(indices, dim=1), torch.stack(weights, dim=1)
+
+
+@pytest.mark.parametrize("exact", [(False, False, True, True), (False, False, False, False), (True, True, True, True),
+                                   (False, True, False, True)])
+@pytest.mark.parametrize("per_query", [False, True])
+def test_broadcast_corners_match_the_corner_loop_bit_for_bit(exact, per_query):
+    gen = torch.Generator().manual_seed(3)
+    low, spacing, periodic = (0.0, -0.5, -math.pi, 0.0), (0.05, 0.05, math.radians(10.0), 0.1), (False, False, True, False)
+    n = 500
+    coords = torch.stack([torch.rand(n, generator=gen, dtype=torch.float64) * 2.4 - 0.2,
+                          torch.rand(n, generator=gen, dtype=torch.float64) * 2.4 - 0.7,
+                          torch.randint(-20, 20, (n,), generator=gen).double() * math.radians(10.0),
+                          torch.randint(0, 5, (n,), generator=gen).double() * 0.1], dim=1)
+    coords[:50, :2] = torch.round(coords[:50, :2] / 0.05) * 0.05  # on grid lines
+    size = (21, 21, 36, 5)
+    if per_query:
+        size = torch.tensor([[21, 21, 36, 5], [41, 41, 36, 5]])[torch.randint(0, 2, (n,), generator=gen)]
+    index, weight = _corners_by_loop(coords, low, spacing, size, periodic, exact)
+    got = locate(coords, low, spacing, size, periodic, exact)
+    assert torch.equal(got.index, index)
+    assert got.weight.dtype == weight.dtype and torch.equal(got.weight, weight)

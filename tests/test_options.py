@@ -166,3 +166,35 @@ def test_airports_library_is_smaller_and_round_trips(tmp_path):
     assert torch.equal(back.sets["L"].true_costs_all_goals(local), library.sets["L"].true_costs_all_goals(local))
     with pytest.raises(Exception, match="does not match this run: partition"):
         load_library(path, COARSE, Partition(3, 1, 2), PseudoReward(), ValueIteration().describe())
+
+
+@pytest.mark.parametrize("read_first", [False, True])
+def test_merged_tables_act_and_cost_as_each_sets_own_tables(read_first):
+    """On a track of straights and turns, the executor reads both sets' tables in one gather each
+    (``MergedTables``): the same actions and true costs, bit for bit, as each set's own tables, whether the tables
+    were read into the merged buffers (``OptionLibrary.read``) or copied there after."""
+    from ta_torch import options
+    from ta_torch.frames import TrackFrames
+    from ta_torch.options import MergedTables, OptionExecutor
+    from ta_torch.track import standard_track
+
+    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1),
+                                     torch.Generator().manual_seed(5))
+    track = standard_track("m2")
+    if read_first:
+        library.read()
+    merged = OptionExecutor(library, TrackFrames(track))
+    assert merged.merged is not None and MergedTables.supports(library.sets)
+    plain = OptionExecutor(library, TrackFrames(track))
+    plain.merged = None
+    gen = torch.Generator().manual_seed(6)
+    tile = torch.randint(0, track.n_tiles, (5000,), generator=gen)
+    kinds = ["L" if turn else "S" for turn in merged.kind_of_tile[tile].tolist()]
+    local = torch.stack([random_states(k, 1, seed=i)[0] for i, k in enumerate(kinds)])
+    local[::3, 3] = 0.0  # stopped cars: crash_ahead at work
+    state = TrackFrames(track).to_world(local, tile)
+    goal = torch.randint(0, 6, (len(tile),), generator=gen)
+    assert torch.equal(merged.act(state, tile, goal), plain.act(state, tile, goal))
+    assert torch.equal(merged.true_costs(state, tile), plain.true_costs(state, tile))
+    part = library.merged().part("succ")  # the sets' tables are views of the merged buffer
+    assert library.sets["L"].policy.succ.padded.untyped_storage().data_ptr() == part.untyped_storage().data_ptr()
