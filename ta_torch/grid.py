@@ -109,48 +109,67 @@ def locate(
 ) -> Corners:
     """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` long tensor."""
     per_query = isinstance(size, torch.Tensor)
-    lows, highs, fracs = [], [], []
-    for d in range(coords.shape[1]):
-        n = size[:, d] if per_query else size[d]
-        t = (coords[:, d] - low[d]) / spacing[d]
-        if periodic[d]:
+    dims, dtype = coords.shape[1], coords.dtype
+    # the same elementwise arithmetic as one dimension at a time, on blocks of columns (the ordinary dimensions
+    # together, then the periodic ones); node indices are exact integers in float64 (int64 arithmetic is slow on
+    # CPU), converted once at the end
+    t_all = (coords - torch.tensor(low, dtype=dtype)) / torch.tensor(spacing, dtype=dtype)
+    if per_query:
+        n_all = size.to(dtype)
+        stride_all = torch.ones(len(size), dims, dtype=torch.float64)
+        if dims > 1:
+            rest = size[:, 1:].to(torch.float64).flip(1).cumprod(1).flip(1)
+            stride_all = torch.cat([rest, stride_all[:, :1]], dim=1)
+    else:
+        stride_all = _strides(size)
+    offsets: list = [None] * dims  # (low, high) node offsets of each dimension, in float64
+    fracs: list = [None] * dims
+    for wrap in (False, True):
+        cols = [d for d in range(dims) if bool(periodic[d]) == wrap]
+        if not cols:
+            continue
+        pick = torch.tensor(cols)
+        t = t_all.index_select(1, pick)
+        if per_query:
+            n, stride = n_all.index_select(1, pick), stride_all.index_select(1, pick)
+        else:
+            n = torch.tensor([size[d] for d in cols], dtype=dtype)
+            stride = torch.tensor([float(stride_all[d]) for d in cols], dtype=torch.float64)
+        if wrap:
             t = torch.remainder(t, n)
             i0 = torch.floor(t)
             f = t - i0
-            i0 = torch.remainder(i0, n).long()  # t just below n can round up to n
+            i0 = torch.remainder(i0, n)  # t just below n can round up to n
             i1 = torch.remainder(i0 + 1, n)
         else:
-            t = torch.minimum(t.clamp(min=0), n - 1) if per_query else t.clamp(0, n - 1)
-            top = torch.clamp(n - 2, min=0) if per_query else max(n - 2, 0)
-            i0 = torch.minimum(torch.floor(t), top) if per_query else torch.floor(t).clamp(max=top)
+            t = torch.minimum(t.clamp(min=0), n - 1)
+            i0 = torch.minimum(torch.floor(t), torch.clamp(n - 2, min=0))
             f = t - i0
-            i0 = i0.long()
-            i1 = torch.minimum(i0 + 1, n - 1) if per_query else (i0 + 1).clamp(max=n - 1)
-        if exact[d]:
-            near = torch.where(f >= 0.5, i1, i0)
-            lows.append(near), highs.append(near), fracs.append(None)
-        else:
-            lows.append(i0), highs.append(i1), fracs.append(f)
-    strides = _strides(size)
-    exact_dims = [d for d in range(len(lows)) if fracs[d] is None]
+            i1 = torch.minimum(i0 + 1, n - 1)
+        lo, hi = i0.to(torch.float64) * stride, i1.to(torch.float64) * stride
+        near = torch.where(f >= 0.5, hi, lo) if any(exact[d] for d in cols) else None
+        for j, d in enumerate(cols):
+            if exact[d]:
+                offsets[d] = (near[:, j], None)
+            else:
+                offsets[d], fracs[d] = (lo[:, j], hi[:, j]), f[:, j]
     base = None
-    for d in exact_dims:
-        term = lows[d] * strides[d]
-        base = term if base is None else base + term
+    for d in range(dims):
+        if fracs[d] is None:
+            base = offsets[d][0] if base is None else base + offsets[d][0]
     # corners in ``itertools.product((0, 1), ...)`` order over the interpolated dimensions (the first one's bit
     # most significant), built by broadcasting: one (N, 2) pair of node offsets and weights per dimension
-    index = (torch.zeros_like(lows[0]) if base is None else base)[:, None]
+    index = (torch.zeros(len(coords), dtype=torch.float64) if base is None else base)[:, None]
     weight = None
-    for d in range(len(lows)):
+    for d in range(dims):
         if fracs[d] is None:
             continue
-        pair = torch.stack([lows[d] * strides[d], highs[d] * strides[d]], dim=1)  # (N, 2)
-        index = (index[:, :, None] + pair[:, None, :]).flatten(1)
+        index = (index[:, :, None] + torch.stack(offsets[d], dim=1)[:, None, :]).flatten(1)
         w = torch.stack([1.0 - fracs[d], fracs[d]], dim=1)
         weight = w if weight is None else (weight[:, :, None] * w[:, None, :]).flatten(1)
     if weight is None:  # every dimension exact: one corner
         weight = torch.ones_like(coords[:, :1])
-    return Corners(index, weight)
+    return Corners(index.long(), weight)
 
 
 def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | None = None) -> torch.Tensor:

@@ -59,3 +59,23 @@ def test_tiles_the_dp_never_reaches_are_never_optimistic():
     result = learner.learn(make_track("SSLS"), small_library())
     assert result.stats["model_tiles"] == 1
     assert bool((result.policy.completion[1:] == learner.failure_cost).all())
+
+
+def test_entry_buffers_keep_each_entrys_true_costs_beside_its_state():
+    """Recorded entries keep the true costs given with them, slot by slot (the sweep and the restarts read them
+    instead of interpolating them again); entries past a cell's last slot are dropped, costs and all."""
+    from ta_torch.abstract.qlearning import EntryBuffers
+
+    gen = torch.Generator().manual_seed(0)
+    buffers = EntryBuffers(n_tiles=3, n_cells=2, size=3, n_goals=5)
+    for _ in range(3):
+        n = 7
+        state = torch.rand(n, 4, generator=gen, dtype=torch.float64)
+        tile, cell = torch.randint(0, 3, (n,), generator=gen), torch.randint(0, 2, (n,), generator=gen)
+        buffers.record(state, tile, cell, state[:, :1].float() * torch.arange(1, 6))  # costs: a function of state
+    assert int(buffers.filled.max()) <= 3
+    for k in range(3):
+        state, cell, costs = buffers.entries(k)
+        assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
+    state, tile, cell, costs = buffers.sample(50, gen)
+    assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))

@@ -213,7 +213,9 @@ def _corners_by_loop(coords, low, spacing, size, periodic, exact):
 @pytest.mark.parametrize("exact", [(False, False, True, True), (False, False, False, False), (True, True, True, True),
                                    (False, True, False, True)])
 @pytest.mark.parametrize("per_query", [False, True])
-def test_broadcast_corners_match_the_corner_loop_bit_for_bit(exact, per_query):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_broadcast_corners_match_the_corner_loop_bit_for_bit(exact, per_query, dtype):
+    """``locate``'s blocks of columns and broadcast corners: the numbers of one dimension and one corner at a time."""
     gen = torch.Generator().manual_seed(3)
     low, spacing, periodic = (0.0, -0.5, -math.pi, 0.0), (0.05, 0.05, math.radians(10.0), 0.1), (False, False, True, False)
     n = 500
@@ -222,6 +224,7 @@ def test_broadcast_corners_match_the_corner_loop_bit_for_bit(exact, per_query):
                           torch.randint(-20, 20, (n,), generator=gen).double() * math.radians(10.0),
                           torch.randint(0, 5, (n,), generator=gen).double() * 0.1], dim=1)
     coords[:50, :2] = torch.round(coords[:50, :2] / 0.05) * 0.05  # on grid lines
+    coords = coords.to(dtype)
     size = (21, 21, 36, 5)
     if per_query:
         size = torch.tensor([[21, 21, 36, 5], [41, 41, 36, 5]])[torch.randint(0, 2, (n,), generator=gen)]

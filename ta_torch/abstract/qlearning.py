@@ -64,29 +64,34 @@ def update_means_(values: torch.Tensor, counts: torch.Tensor, entry: torch.Tenso
 
 
 class EntryBuffers:
-    """Up to ``size`` entry states of every (tile, cell) of a track, the first ones recorded as cars enter tiles.
+    """Up to ``size`` entry states of every (tile, cell) of a track, the first ones recorded as cars enter tiles, with
+    the true costs of every option there (computed once, when the car entered).
 
     Attributes:
-        state: ``(K, n_cells, size, 4)`` float64 world states; filled: ``(K, n_cells)`` long slots in use.
+        state: ``(K, n_cells, size, 4)`` float64 world states; costs: ``(K, n_cells, size, G)`` float32 true costs
+            ``V_g(f_k(s))``; filled: ``(K, n_cells)`` long slots in use.
     """
 
-    def __init__(self, n_tiles: int, n_cells: int, size: int):
-        self.size, self.n_cells = size, n_cells
+    def __init__(self, n_tiles: int, n_cells: int, size: int, n_goals: int):
+        self.size, self.n_cells, self.n_goals = size, n_cells, n_goals
         self.state = torch.zeros(n_tiles, n_cells, size, 4, dtype=torch.float64)
+        self.costs = torch.zeros(n_tiles, n_cells, size, n_goals, dtype=torch.float32)
         self.filled = torch.zeros(n_tiles, n_cells, dtype=torch.long)
 
-    def record(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> None:
-        """Keep entries ``(N, 4), (N,), (N,)`` in their (tile, cell)'s free slots. Cars entering one (tile, cell) in
-        the same step take consecutive free slots by their rank (a stable sort); the ones beyond the last slot are
-        dropped."""
+    def record(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor, costs: torch.Tensor) -> None:
+        """Keep entries ``(N, 4), (N,), (N,)`` and their true costs ``(N, G)`` in their (tile, cell)'s free slots.
+        Cars entering one (tile, cell) in the same step take consecutive free slots by their rank (a stable sort);
+        the ones beyond the last slot are dropped."""
         group = tile * self.n_cells + cell
         order = torch.argsort(group, stable=True)
-        group, state = group[order], state[order]
+        group = group.index_select(0, order)
         slot = self.filled.view(-1).index_select(0, group) + torch.arange(len(group)) - torch.searchsorted(
             group, group, side="left")
-        keep = slot < self.size
-        group, state, slot = group[keep], state[keep], slot[keep]
-        self.state.view(-1, 4).index_copy_(0, group * self.size + slot, state)  # distinct (group, slot) pairs
+        keep = (slot < self.size).nonzero().flatten()
+        order, group, slot = order.index_select(0, keep), group.index_select(0, keep), slot.index_select(0, keep)
+        flat = group * self.size + slot  # distinct (group, slot) pairs
+        self.state.view(-1, 4).index_copy_(0, flat, state.index_select(0, order))
+        self.costs.view(-1, self.n_goals).index_copy_(0, flat, costs.index_select(0, order))
         self.filled.view(-1).index_add_(0, group, torch.ones_like(group))
 
     def fewest_entries(self) -> int:
@@ -94,20 +99,21 @@ class EntryBuffers:
         per_tile = self.filled[1:].sum(1)
         return int(per_tile.min()) if len(per_tile) else self.size
 
-    def entries(self, tile: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Every recorded entry of ``tile``: ``(state (m, 4), cell (m,))``."""
+    def entries(self, tile: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Every recorded entry of ``tile``: ``(state (m, 4), cell (m,), costs (m, G))``."""
         used = torch.arange(self.size)[None, :] < self.filled[tile][:, None]  # (n_cells, size)
         cell = torch.arange(self.n_cells)[:, None].expand_as(used)[used]
-        return self.state[tile][used], cell
+        return self.state[tile][used], cell, self.costs[tile][used]
 
-    def sample(self, n: int, gen: torch.Generator, low: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def sample(self, n: int, gen: torch.Generator, low: int = 0
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``n`` recorded entries of tiles ``>= low``, uniform over their slots in use: ``(state (n, 4), tile (n,),
-        cell (n,))``. There is always one: tile 0's start state is recorded first (``_Run``)."""
+        cell (n,), costs (n, G))``. There is always one: tile 0's start state is recorded first (``_Run``)."""
         used = (torch.arange(self.size)[None, None, :] < self.filled[low:, :, None]).reshape(-1).nonzero().flatten()
         flat = used[torch.randint(0, len(used), (n,), generator=gen)] + low * self.n_cells * self.size
         group = torch.div(flat, self.size, rounding_mode="floor")
         return (self.state.view(-1, 4).index_select(0, flat), torch.div(group, self.n_cells, rounding_mode="floor"),
-                torch.remainder(group, self.n_cells))
+                torch.remainder(group, self.n_cells), self.costs.view(-1, self.n_goals).index_select(0, flat))
 
     def front(self) -> int:
         """The last tile with a recorded entry."""
@@ -227,17 +233,18 @@ class _Run:
         self.sizes = (track.n_tiles, library.partition.n_cells, library.n_goals)
         self.completion = torch.zeros(*self.sizes, dtype=torch.float32)
         self.counts = torch.zeros(self.completion.numel(), dtype=torch.float32)
-        self.buffers = EntryBuffers(track.n_tiles, library.partition.n_cells, learner.samples_per_cell)
-        start, tile, cell = self.at_start(1)
-        self.buffers.record(start, tile, cell)  # tile 0's one entry
+        self.buffers = EntryBuffers(track.n_tiles, library.partition.n_cells, learner.samples_per_cell, library.n_goals)
+        start, tile = start_states(track, 1)
+        self.start_costs = self.executor.true_costs(start, tile)  # (1, G): every restart at the start reads them
+        self.buffers.record(*self.at_start(1))  # tile 0's one entry
         self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "batched_steps": 0}
         self.t0 = time.perf_counter()
 
-    # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,)) --
+    # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,), true costs (m, G)) --
 
     def at_start(self, m: int):
         state, tile = start_states(self.track, m)
-        return state, tile, torch.zeros(m, dtype=torch.long)
+        return state, tile, torch.zeros(m, dtype=torch.long), self.start_costs.expand(m, -1)
 
     def near_front(self, m: int):
         """At the start (``start_share``), else at a recorded entry of the ``explore_window`` tiles before the
@@ -247,15 +254,18 @@ class _Run:
         recorded = self.buffers.sample(m, self.gen, low)
         at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
         return (torch.where(at_start[:, None], fresh[0], recorded[0]),
-                *(torch.where(at_start, a, b) for a, b in zip(fresh[1:], recorded[1:])))
+                *(torch.where(at_start, a, b) for a, b in zip(fresh[1:3], recorded[1:3])),
+                torch.where(at_start[:, None], fresh[3], recorded[3]))
 
     # -- options --
 
-    def _scores(self, state, tile, cell) -> tuple[torch.Tensor, torch.Tensor]:
+    def _scores(self, state, tile, cell, costs=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``V_g(s) + C(k, c, g)`` and ``V_g(s)`` of every option for cars at ``state`` entering ``tile`` through
-        ``cell``, each ``(M, G)``."""
-        costs = self.executor.true_costs(state, tile)
-        return costs + self.completion[tile, cell], costs
+        ``cell``, each ``(M, G)`` (``costs``: the true costs ``V_g(s)`` where known already)."""
+        if costs is None:
+            costs = self.executor.true_costs(state, tile)
+        n_goals = self.sizes[2]
+        return costs + self.completion.view(-1, n_goals).index_select(0, tile * self.sizes[1] + cell), costs
 
     def _limit(self, costs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """The step at which option ``goal`` is cut off: ``stuck_slack`` steps after its true cost, at most the limit."""
@@ -269,8 +279,8 @@ class _Run:
         noise = torch.rand(scores.shape, generator=self.gen).masked_fill_(costs >= self.learner.option_step_limit, 2.0)
         return torch.where(explore, noise.argmin(1), scores.argmin(1))
 
-    def restart(self, state, tile, cell, epsilon: float) -> _Cars:
-        scores, costs = self._scores(state, tile, cell)
+    def restart(self, state, tile, cell, costs, epsilon: float) -> _Cars:
+        scores, costs = self._scores(state, tile, cell, costs)
         goal = self._choose(scores, costs, epsilon)
         zeros = torch.zeros(len(tile), dtype=torch.long)
         return _Cars(state, tile, cell, goal, self._limit(costs, goal), zeros, zeros.clone())
@@ -291,7 +301,7 @@ class _Run:
         next_tile = out.tile.index_select(0, going)
         scores, costs = self._scores(out.state.index_select(0, going), next_tile, new_cell)
         if len(ended):
-            known = self.counts.view(self.sizes)[next_tile, new_cell] > 0
+            known = self.counts.view(-1, n_goals).index_select(0, next_tile * n_cells + new_cell) > 0
             target = torch.zeros(len(cars.tile), dtype=torch.float32)
             target[going] = scores.masked_fill(~known, float("inf")).amin(1)
             target = torch.where(failed, lrn.failure_cost, target).index_select(0, ended)
@@ -316,7 +326,8 @@ class _Run:
         cars.state, cars.tile = out.state, out.tile.clone()
         if len(going):
             if record:
-                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell)
+                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell,
+                                    costs)
             goal = self._choose(scores, costs, epsilon)
             cars.cell[going], cars.goal[going] = new_cell, goal
             cars.limit[going], cars.option_age[going] = self._limit(costs, goal), 0
@@ -334,8 +345,8 @@ class _Run:
         n_tiles, n_cells, _ = self.sizes
         if k >= n_tiles:
             return torch.zeros(n_cells)
-        state, cell = self.buffers.entries(k)
-        scores, _ = self._scores(state, torch.full((len(cell),), k, dtype=torch.long), cell)
+        state, cell, costs = self.buffers.entries(k)
+        scores, _ = self._scores(state, torch.full((len(cell),), k, dtype=torch.long), cell, costs)
         known = self.counts.view(self.sizes)[k, cell] > 0
         value = scores.masked_fill(~known, float("inf")).amin(1)
         return torch.full((n_cells,), float("inf")).scatter_reduce_(0, cell, value, reduce="amin")
@@ -346,9 +357,8 @@ class _Run:
         (``landing_values``), among those that can finish in time and are at most ``prune_margin`` steps slower than
         the fastest."""
         lrn = self.learner
-        state, cell = self.buffers.entries(k)
+        state, cell, costs = self.buffers.entries(k)
         tile = torch.full((len(cell),), k, dtype=torch.long)
-        _, costs = self._scores(state, tile, cell)
         runnable = costs < lrn.option_step_limit
         if lrn.prune_margin is not None:  # options much slower from here than the fastest are not run
             runnable &= costs <= costs.amin(1, keepdim=True) + lrn.prune_margin
