@@ -253,3 +253,18 @@ def test_successor_values_give_the_action_costs():
     live = domain.live
     assert torch.equal(q[:, live], result.q[:, live])
     assert bool((result.q[:, stall_mask(torch.zeros(1))[0].nonzero().flatten()] >= 0).all())
+
+
+def test_greedy_breaks_ties_and_masks_as_a_plain_argmin():
+    """``greedy`` (min's indices, masked_fill) picks what a plain ``torch.where`` mask and ``argmin`` pick, ties,
+    stopped cars and infinite costs included."""
+    from ta_torch.learners.base import ACTION_PREFERENCE, greedy
+
+    gen = torch.Generator().manual_seed(0)
+    costs = torch.randint(0, 3, (5000, 9), generator=gen).float()
+    costs[costs == 2] = float("inf")
+    speed = torch.randint(0, 3, (5000,), generator=gen).double() * 0.1
+    crash = torch.rand(5000, generator=gen) < 0.5
+    for c in (None, crash):
+        plain = torch.where(stall_mask(speed, c), torch.full_like(costs, float("inf")), costs)
+        assert torch.equal(greedy(costs, speed, c), (plain - ACTION_PREFERENCE).argmin(-1))
