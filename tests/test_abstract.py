@@ -79,3 +79,21 @@ def test_entry_buffers_keep_each_entrys_true_costs_beside_its_state():
         assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
     state, tile, cell, costs = buffers.sample(50, gen)
     assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
+
+
+def test_epsilon_greedy_options_explore_only_options_that_finish_in_time():
+    """``_choose``: greedy where no car explores; exploring cars (noise drawn for them alone) pick options that can
+    finish within the option step limit, uniformly: every such option comes up."""
+    from ta_torch.abstract import qlearning
+
+    run = qlearning._Run(AbstractQLearning(seed=0), make_track("SSLS"), random_library(Partition(3, 1, 1)),
+                         qlearning.no_log)
+    gen = torch.Generator().manual_seed(1)
+    scores = torch.rand(4000, 3, generator=gen)
+    costs = torch.rand(4000, 3, generator=gen) * 10
+    costs[:, 1] = 1000.0  # option 1 never finishes in time
+    assert torch.equal(run._choose(scores, costs, 0.0), scores.argmin(1))
+    picked = run._choose(scores, costs, 1.0)
+    assert set(picked.tolist()) == {0, 2}
+    half = run._choose(scores, costs, 0.5)
+    assert 0.3 < float((half != scores.argmin(1)).float().mean()) < 0.45  # half explore; a third of those pick greedy

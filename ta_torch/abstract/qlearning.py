@@ -274,10 +274,15 @@ class _Run:
         return (expected.ceil() + lrn.stuck_slack).clamp(max=lrn.option_step_limit).long()
 
     def _choose(self, scores: torch.Tensor, costs: torch.Tensor, epsilon: float) -> torch.Tensor:
-        """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time."""
-        explore = torch.rand(len(scores), generator=self.gen) < epsilon
-        noise = torch.rand(scores.shape, generator=self.gen).masked_fill_(costs >= self.learner.option_step_limit, 2.0)
-        return torch.where(explore, noise.argmin(1), scores.argmin(1))
+        """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time (noise
+        drawn for the exploring cars only)."""
+        goal = scores.min(1).indices  # argmin's first minimum, faster
+        explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
+        if len(explore):
+            late = costs.index_select(0, explore) >= self.learner.option_step_limit
+            noise = torch.rand(late.shape, generator=self.gen).masked_fill_(late, 2.0)
+            goal.index_copy_(0, explore, noise.min(1).indices)  # distinct cars
+        return goal
 
     def restart(self, state, tile, cell, costs, epsilon: float) -> _Cars:
         scores, costs = self._scores(state, tile, cell, costs)
