@@ -12,6 +12,7 @@ neighbouring node indices; ``f`` := the weight of ``i1`` (``1 - f`` that of ``i0
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -99,6 +100,31 @@ def _strides(size: Sequence[int] | torch.Tensor) -> list:
     return strides
 
 
+@functools.lru_cache(maxsize=64)
+def _blocks(low: tuple, spacing: tuple, size: tuple | None, periodic: tuple, exact: tuple, dtype: torch.dtype):
+    """``locate``'s constants for one grid (made once): ``low`` and ``spacing`` as tensors, and per block of columns
+    (the ordinary dimensions, then the periodic ones) ``(periodic, columns, their index, node counts and strides
+    of a fixed size or None)``."""
+    strides = _strides(size) if size is not None else None
+    blocks = []
+    for wrap in (False, True):
+        cols = tuple(d for d in range(len(low)) if bool(periodic[d]) == wrap)
+        if cols:
+            fixed = None if size is None else (
+                torch.tensor([size[d] for d in cols], dtype=dtype),
+                torch.tensor([float(strides[d]) for d in cols], dtype=torch.float64))
+            blocks.append((wrap, cols, torch.tensor(cols), fixed))
+    return torch.tensor(low, dtype=dtype), torch.tensor(spacing, dtype=dtype), blocks
+
+
+def per_query_strides(size: torch.Tensor) -> torch.Tensor:
+    """``(N, d)`` float64 flat-index strides of per-query grid sizes ``(N, d)`` (C order: the last dimension's is 1)."""
+    ones = torch.ones(len(size), 1, dtype=torch.float64)
+    if size.shape[1] == 1:
+        return ones
+    return torch.cat([size[:, 1:].to(torch.float64).flip(1).cumprod(1).flip(1), ones], dim=1)
+
+
 def locate(
     coords: torch.Tensor,
     low: Sequence[float],
@@ -106,35 +132,26 @@ def locate(
     size: Sequence[int] | torch.Tensor,
     periodic: Sequence[bool],
     exact: Sequence[bool],
+    strides: torch.Tensor | None = None,
 ) -> Corners:
-    """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` long tensor."""
+    """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` tensor of per-query node
+    counts (long or float), then optionally with their ``strides`` (``per_query_strides``: computed if not given)."""
     per_query = isinstance(size, torch.Tensor)
     dims, dtype = coords.shape[1], coords.dtype
+    low_t, spacing_t, blocks = _blocks(tuple(low), tuple(spacing), None if per_query else tuple(size),
+                                       tuple(bool(p) for p in periodic), tuple(bool(e) for e in exact), dtype)
     # the same elementwise arithmetic as one dimension at a time, on blocks of columns (the ordinary dimensions
     # together, then the periodic ones); node indices are exact integers in float64 (int64 arithmetic is slow on
     # CPU), converted once at the end
-    t_all = (coords - torch.tensor(low, dtype=dtype)) / torch.tensor(spacing, dtype=dtype)
+    t_all = (coords - low_t) / spacing_t
     if per_query:
         n_all = size.to(dtype)
-        stride_all = torch.ones(len(size), dims, dtype=torch.float64)
-        if dims > 1:
-            rest = size[:, 1:].to(torch.float64).flip(1).cumprod(1).flip(1)
-            stride_all = torch.cat([rest, stride_all[:, :1]], dim=1)
-    else:
-        stride_all = _strides(size)
+        stride_all = per_query_strides(size) if strides is None else strides
     offsets: list = [None] * dims  # (low, high) node offsets of each dimension, in float64
     fracs: list = [None] * dims
-    for wrap in (False, True):
-        cols = [d for d in range(dims) if bool(periodic[d]) == wrap]
-        if not cols:
-            continue
-        pick = torch.tensor(cols)
+    for wrap, cols, pick, fixed in blocks:
         t = t_all.index_select(1, pick)
-        if per_query:
-            n, stride = n_all.index_select(1, pick), stride_all.index_select(1, pick)
-        else:
-            n = torch.tensor([size[d] for d in cols], dtype=dtype)
-            stride = torch.tensor([float(stride_all[d]) for d in cols], dtype=torch.float64)
+        n, stride = (n_all.index_select(1, pick), stride_all.index_select(1, pick)) if fixed is None else fixed
         if wrap:
             t = torch.remainder(t, n)
             i0 = torch.floor(t)

@@ -30,7 +30,7 @@ import torch
 
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.grid import Corners, UniformGrid, locate
+from ta_torch.grid import Corners, UniformGrid, locate, per_query_strides
 from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
@@ -447,6 +447,7 @@ class MergedTables:
         self.grid = straight.grid
         self.size = torch.tensor([straight.grid.size, turn.grid.size])
         self.node_offset = torch.tensor([0, straight.grid.n_nodes])
+        self._shape_rows = torch.cat([self.size.double(), per_query_strides(self.size)], dim=1)  # (2, 2 d)
         self.n_goals = straight.n_goals
         self._parts: dict[str, torch.Tensor] = {}
         self._action_rows: torch.Tensor | None = None
@@ -498,8 +499,9 @@ class MergedTables:
     def locate(self, local: torch.Tensor, turn: torch.Tensor) -> Corners:
         """Corners ``(N, C)`` in the merged node numbering of option-frame states ``(N, 4)`` on tiles of type
         ``turn (N,)`` (long, 1 for "L")."""
-        g = self.grid
-        corners = locate(local, g.low, g.spacing, self.size.index_select(0, turn), g.periodic, g.exact)
+        g, d = self.grid, self.grid.ndim
+        rows = self._shape_rows.index_select(0, turn)  # each car's grid size and strides
+        corners = locate(local, g.low, g.spacing, rows[:, :d], g.periodic, g.exact, strides=rows[:, d:])
         return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
