@@ -162,10 +162,14 @@ class AbstractQLearning:
         lap_step_limit: a car driving longer than this since its restart restarts (its last option fails).
         failure_cost: cost recorded for a failed option.
         seed: seed of the stage's ``torch.Generator``.
+
+    The defaults ``explore_cars=512`` and ``sweep_lag=0.5`` were chosen on the tuning tracks (``tune_random``: mean
+    regret 3.7%, max 4.5% over its 10 tracks, against 4.0% and 5.9% with 2048 and 0.1; a third fewer batched steps,
+    half the car-steps), never on m1-m4 or the benchmark.
     """
 
     n_cars: int = 8192
-    explore_cars: int = 2048
+    explore_cars: int = 512
     explore_steps: int = 600
     explore_window: int = 2
     min_entries: int = 24
@@ -180,7 +184,7 @@ class AbstractQLearning:
     stuck_slack: int = 3
     prune_margin: float | None = None
     sweep_options: int | None = 8
-    sweep_lag: float = 0.1
+    sweep_lag: float = 0.5
     lap_step_limit: int = 2000
     failure_cost: float = 1000.0
     seed: int = 0
