@@ -99,20 +99,32 @@ class Table:
         return out
 
 
+def successor_action_rows(grid: UniformGrid, table: Table, out: torch.Tensor | None = None,
+                          offset: int = 0) -> torch.Tensor:
+    """``(M, 9)`` long: per node of ``grid`` and action, the row of its successor in ``table`` plus ``offset``; the cap
+    row (``R``, plus ``offset``) for actions a stopped car may not take, for successors and nodes the table does not
+    hold. Written into ``out`` (an ``(M, 9)`` long tensor) if given. Only the held nodes' successors are computed:
+    the others read the cap row whatever their successors."""
+    n_rows = table.shape[0]
+    rows = table.row_of(grid.n_nodes + 1)  # the banned successor (node M) and nodes not held: row R
+    if offset:
+        rows += offset
+    succ = successor_rows(table.nodes, grid.size[2], grid.size[3], banned=grid.n_nodes)  # (R, 9)
+    out = torch.empty(grid.n_nodes, N_ACTIONS, dtype=torch.long) if out is None else out
+    out.fill_(n_rows + offset)
+    out.index_copy_(0, table.nodes, rows.index_select(0, succ.view(-1)).view(-1, N_ACTIONS))
+    return out
+
+
 class _SuccessorTable:
     """Greedy action costs from successor values ``U (R, G)``: per node and action, the flat index of its successor's
     row in ``U`` (``row * G``; the cap row for actions a stopped car may not take and for nodes the table does not
-    hold). An action's cost is ``min(1 + U, cap)``: the number the action costs held."""
+    hold: ``successor_action_rows``). An action's cost is ``min(1 + U, cap)``: the number the action costs held."""
 
     def __init__(self, grid: UniformGrid, table: Table):
         self.table = table
         self.g = table.shape[1]
-        rows = table.row_of(grid.n_nodes + 1)
-        succ = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
-        held = torch.zeros(grid.n_nodes, dtype=torch.bool)
-        held[table.nodes] = True
-        succ[~held] = grid.n_nodes  # nodes not held: cap costs
-        self.action_rows = rows[succ]  # (M, 9) long
+        self.action_rows = successor_action_rows(grid, table)  # (M, 9) long
         self.action_index = self.action_rows * self.g
 
     def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
@@ -481,10 +493,12 @@ class MergedTables:
     def action_rows(self) -> torch.Tensor:
         """``(M_S + M_L, 9)`` long: the successor row of every node and action (``_SuccessorTable``), merged."""
         if self._action_rows is None:
-            self.part("succ")
-            first = self.sets["S"].policy.succ.shape[0] + 1
-            rows = [self.sets[k].policy.successor_table().action_rows for k in TILE_KINDS]
-            self._action_rows = torch.cat([rows[0], rows[1] + first])
+            straight, turn = self.sets["S"], self.sets["L"]
+            m = straight.grid.n_nodes
+            out = torch.empty(m + turn.grid.n_nodes, N_ACTIONS, dtype=torch.long)
+            successor_action_rows(straight.grid, straight.policy.succ, out[:m])
+            successor_action_rows(turn.grid, turn.policy.succ, out[m:], offset=straight.policy.succ.shape[0] + 1)
+            self._action_rows = out
         return self._action_rows
 
     @property

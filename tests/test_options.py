@@ -198,3 +198,22 @@ def test_merged_tables_act_and_cost_as_each_sets_own_tables(read_first):
     assert torch.equal(merged.true_costs(state, tile), plain.true_costs(state, tile))
     part = library.merged().part("succ")  # the sets' tables are views of the merged buffer
     assert library.sets["L"].policy.succ.padded.untyped_storage().data_ptr() == part.untyped_storage().data_ptr()
+
+
+def test_successor_action_rows_match_every_nodes_successors():
+    """``successor_action_rows`` (the held nodes' successors only) gives what every node's successors, the nodes not
+    held set to the banned node, give: the cap row where the table holds no successor."""
+    from ta_torch import options
+    from ta_torch.learners.value_iteration import successor_rows
+    from ta_torch.options import successor_action_rows
+
+    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))
+    for kind in ("S", "L"):
+        grid, table = library.sets[kind].grid, library.sets[kind].policy.succ
+        rows = table.row_of(grid.n_nodes + 1)
+        succ = successor_rows(torch.arange(grid.n_nodes), grid.size[2], grid.size[3], banned=grid.n_nodes)
+        held = torch.zeros(grid.n_nodes, dtype=torch.bool)
+        held[table.nodes] = True
+        succ[~held] = grid.n_nodes
+        assert torch.equal(successor_action_rows(grid, table), rows[succ])
+        assert torch.equal(successor_action_rows(grid, table, offset=7), rows[succ] + 7)
