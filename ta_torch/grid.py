@@ -12,7 +12,7 @@ neighbouring node indices; ``f`` := the weight of ``i1`` (``1 - f`` that of ``i0
 
 from __future__ import annotations
 
-import itertools
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -100,6 +100,31 @@ def _strides(size: Sequence[int] | torch.Tensor) -> list:
     return strides
 
 
+@functools.lru_cache(maxsize=64)
+def _blocks(low: tuple, spacing: tuple, size: tuple | None, periodic: tuple, exact: tuple, dtype: torch.dtype):
+    """``locate``'s constants for one grid (made once): ``low`` and ``spacing`` as tensors, and per block of columns
+    (the ordinary dimensions, then the periodic ones) ``(periodic, columns, their index, node counts and strides
+    of a fixed size or None)``."""
+    strides = _strides(size) if size is not None else None
+    blocks = []
+    for wrap in (False, True):
+        cols = tuple(d for d in range(len(low)) if bool(periodic[d]) == wrap)
+        if cols:
+            fixed = None if size is None else (
+                torch.tensor([size[d] for d in cols], dtype=dtype),
+                torch.tensor([float(strides[d]) for d in cols], dtype=torch.float64))
+            blocks.append((wrap, cols, torch.tensor(cols), fixed))
+    return torch.tensor(low, dtype=dtype), torch.tensor(spacing, dtype=dtype), blocks
+
+
+def per_query_strides(size: torch.Tensor) -> torch.Tensor:
+    """``(N, d)`` float64 flat-index strides of per-query grid sizes ``(N, d)`` (C order: the last dimension's is 1)."""
+    ones = torch.ones(len(size), 1, dtype=torch.float64)
+    if size.shape[1] == 1:
+        return ones
+    return torch.cat([size[:, 1:].to(torch.float64).flip(1).cumprod(1).flip(1), ones], dim=1)
+
+
 def locate(
     coords: torch.Tensor,
     low: Sequence[float],
@@ -107,44 +132,61 @@ def locate(
     size: Sequence[int] | torch.Tensor,
     periodic: Sequence[bool],
     exact: Sequence[bool],
+    strides: torch.Tensor | None = None,
 ) -> Corners:
-    """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` long tensor."""
+    """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` tensor of per-query node
+    counts (long or float), then optionally with their ``strides`` (``per_query_strides``: computed if not given)."""
     per_query = isinstance(size, torch.Tensor)
-    lows, highs, fracs = [], [], []
-    for d in range(coords.shape[1]):
-        n = size[:, d] if per_query else size[d]
-        t = (coords[:, d] - low[d]) / spacing[d]
-        if periodic[d]:
+    dims, dtype = coords.shape[1], coords.dtype
+    low_t, spacing_t, blocks = _blocks(tuple(low), tuple(spacing), None if per_query else tuple(size),
+                                       tuple(bool(p) for p in periodic), tuple(bool(e) for e in exact), dtype)
+    # the same elementwise arithmetic as one dimension at a time, on blocks of columns (the ordinary dimensions
+    # together, then the periodic ones); node indices are exact integers in float64 (int64 arithmetic is slow on
+    # CPU), converted once at the end
+    t_all = (coords - low_t) / spacing_t
+    if per_query:
+        n_all = size.to(dtype)
+        stride_all = per_query_strides(size) if strides is None else strides
+    offsets: list = [None] * dims  # (low, high) node offsets of each dimension, in float64
+    fracs: list = [None] * dims
+    for wrap, cols, pick, fixed in blocks:
+        t = t_all.index_select(1, pick)
+        n, stride = (n_all.index_select(1, pick), stride_all.index_select(1, pick)) if fixed is None else fixed
+        if wrap:
             t = torch.remainder(t, n)
             i0 = torch.floor(t)
             f = t - i0
-            i0 = torch.remainder(i0, n).long()  # t just below n can round up to n
+            i0 = torch.remainder(i0, n)  # t just below n can round up to n
             i1 = torch.remainder(i0 + 1, n)
         else:
-            t = torch.minimum(t.clamp(min=0), n - 1) if per_query else t.clamp(0, n - 1)
-            top = torch.clamp(n - 2, min=0) if per_query else max(n - 2, 0)
-            i0 = torch.minimum(torch.floor(t), top) if per_query else torch.floor(t).clamp(max=top)
+            t = torch.minimum(t.clamp(min=0), n - 1)
+            i0 = torch.minimum(torch.floor(t), torch.clamp(n - 2, min=0))
             f = t - i0
-            i0 = i0.long()
-            i1 = torch.minimum(i0 + 1, n - 1) if per_query else (i0 + 1).clamp(max=n - 1)
-        if exact[d]:
-            near = torch.where(f >= 0.5, i1, i0)
-            lows.append(near), highs.append(near), fracs.append(None)
-        else:
-            lows.append(i0), highs.append(i1), fracs.append(f)
-    strides = _strides(size)
-    base = sum(lows[d] * strides[d] for d in range(len(lows)) if fracs[d] is None)
-    interp = [d for d in range(len(lows)) if fracs[d] is not None]
-    indices, weights = [], []
-    for corner in itertools.product((0, 1), repeat=len(interp)):  # the only Python loop: over corners
-        index = base
-        weight = torch.ones_like(coords[:, 0])
-        for bit, d in zip(corner, interp):
-            index = index + (highs[d] if bit else lows[d]) * strides[d]
-            weight = weight * (fracs[d] if bit else 1.0 - fracs[d])
-        indices.append(index)
-        weights.append(weight)
-    return Corners(torch.stack(indices, dim=1), torch.stack(weights, dim=1))
+            i1 = torch.minimum(i0 + 1, n - 1)
+        lo, hi = i0.to(torch.float64) * stride, i1.to(torch.float64) * stride
+        near = torch.where(f >= 0.5, hi, lo) if any(exact[d] for d in cols) else None
+        for j, d in enumerate(cols):
+            if exact[d]:
+                offsets[d] = (near[:, j], None)
+            else:
+                offsets[d], fracs[d] = (lo[:, j], hi[:, j]), f[:, j]
+    base = None
+    for d in range(dims):
+        if fracs[d] is None:
+            base = offsets[d][0] if base is None else base + offsets[d][0]
+    # corners in ``itertools.product((0, 1), ...)`` order over the interpolated dimensions (the first one's bit
+    # most significant), built by broadcasting: one (N, 2) pair of node offsets and weights per dimension
+    index = (torch.zeros(len(coords), dtype=torch.float64) if base is None else base)[:, None]
+    weight = None
+    for d in range(dims):
+        if fracs[d] is None:
+            continue
+        index = (index[:, :, None] + torch.stack(offsets[d], dim=1)[:, None, :]).flatten(1)
+        w = torch.stack([1.0 - fracs[d], fracs[d]], dim=1)
+        weight = w if weight is None else (weight[:, :, None] * w[:, None, :]).flatten(1)
+    if weight is None:  # every dimension exact: one corner
+        weight = torch.ones_like(coords[:, :1])
+    return Corners(index.long(), weight)
 
 
 def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | None = None) -> torch.Tensor:

@@ -59,3 +59,41 @@ def test_tiles_the_dp_never_reaches_are_never_optimistic():
     result = learner.learn(make_track("SSLS"), small_library())
     assert result.stats["model_tiles"] == 1
     assert bool((result.policy.completion[1:] == learner.failure_cost).all())
+
+
+def test_entry_buffers_keep_each_entrys_true_costs_beside_its_state():
+    """Recorded entries keep the true costs given with them, slot by slot (the sweep and the restarts read them
+    instead of interpolating them again); entries past a cell's last slot are dropped, costs and all."""
+    from ta_torch.abstract.qlearning import EntryBuffers
+
+    gen = torch.Generator().manual_seed(0)
+    buffers = EntryBuffers(n_tiles=3, n_cells=2, size=3, n_goals=5)
+    for _ in range(3):
+        n = 7
+        state = torch.rand(n, 4, generator=gen, dtype=torch.float64)
+        tile, cell = torch.randint(0, 3, (n,), generator=gen), torch.randint(0, 2, (n,), generator=gen)
+        buffers.record(state, tile, cell, state[:, :1].float() * torch.arange(1, 6))  # costs: a function of state
+    assert int(buffers.filled.max()) <= 3
+    for k in range(3):
+        state, cell, costs = buffers.entries(k)
+        assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
+    state, tile, cell, costs = buffers.sample(50, gen)
+    assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
+
+
+def test_epsilon_greedy_options_explore_only_options_that_finish_in_time():
+    """``_choose``: greedy where no car explores; exploring cars (noise drawn for them alone) pick options that can
+    finish within the option step limit, uniformly: every such option comes up."""
+    from ta_torch.abstract import qlearning
+
+    run = qlearning._Run(AbstractQLearning(seed=0), make_track("SSLS"), random_library(Partition(3, 1, 1)),
+                         qlearning.no_log)
+    gen = torch.Generator().manual_seed(1)
+    scores = torch.rand(4000, 3, generator=gen)
+    costs = torch.rand(4000, 3, generator=gen) * 10
+    costs[:, 1] = 1000.0  # option 1 never finishes in time
+    assert torch.equal(run._choose(scores, costs, 0.0), scores.argmin(1))
+    picked = run._choose(scores, costs, 1.0)
+    assert set(picked.tolist()) == {0, 2}
+    half = run._choose(scores, costs, 0.5)
+    assert 0.3 < float((half != scores.argmin(1)).float().mean()) < 0.45  # half explore; a third of those pick greedy
