@@ -6,7 +6,7 @@ explore_steps: 600       # explore: at most this many batched steps ...
 explore_window: 2        # ... restarting cars at entries of the last tiles reached ...
 min_entries: 24          # ... until every tile has this many recorded entry states
 samples_per_cell: 4      # entry states recorded per (tile, goal cell)
-sweep_options: 8         # sweep: options run from each entry, the best ranked (null: every one in time)
+sweep_options: 5         # sweep: options run from each entry, the best ranked (null: every one in time; tune_random)
 sweep_lag: 0.5           # a tile's sweep starts when this share of the next tile's option runs is still running (tune_random)
 prune_margin: null       # steps: the sweep skips options this much slower than the fastest from an entry
 lap_steps: 0             # laps from the start after the sweep (epsilon from epsilon_start to epsilon_end)

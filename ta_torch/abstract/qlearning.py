@@ -165,7 +165,8 @@ class AbstractQLearning:
 
     The defaults ``explore_cars=512`` and ``sweep_lag=0.5`` were chosen on the tuning tracks (``tune_random``: mean
     regret 3.7%, max 4.5% over its 10 tracks, against 4.0% and 5.9% with 2048 and 0.1; a third fewer batched steps,
-    half the car-steps), never on m1-m4 or the benchmark.
+    half the car-steps), never on m1-m4 or the benchmark; ``sweep_options=5`` (was 8) there too, for speed: mean
+    regret 3.95%, max 4.9%, with 30% fewer car-steps.
     """
 
     n_cars: int = 8192
@@ -183,7 +184,7 @@ class AbstractQLearning:
     option_step_limit: int = 100
     stuck_slack: int = 3
     prune_margin: float | None = None
-    sweep_options: int | None = 8
+    sweep_options: int | None = 5
     sweep_lag: float = 0.5
     lap_step_limit: int = 2000
     failure_cost: float = 1000.0
