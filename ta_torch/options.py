@@ -71,13 +71,7 @@ class Table:
     def padded(self) -> torch.Tensor:
         """``(R + 1, *F)``: the values and a last row of ``CAP``, which nodes the table does not hold read."""
         if self._padded is None:
-            out = torch.empty(self.shape[0] + 1, *self.shape[1:])
-            if self._values is not None:
-                out[:-1] = self._values
-            else:
-                self._load(out[:-1])
-            out[-1] = CAP
-            self._padded, self._values, self._load = out, None, None
+            self.place(torch.empty(self.shape[0] + 1, *self.shape[1:]))
         return self._padded
 
     def place(self, out: torch.Tensor) -> None:
