@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from ta_torch.turning import main, turning_ratio
+from ta_torch.turning import lost_steps, main, turning_ratio
 
 D = math.radians(10)
 
@@ -38,3 +38,21 @@ def test_turning_command_groups_finished_laps_by_an_override(tmp_path, capsys):
     assert set(out) == {("hrl", "0"), ("hrl", "0.25")}
     assert out[("hrl", "0")]["turning"] == pytest.approx(130 / 90) and out[("hrl", "0.25")]["turning"] == 1.0
     assert "| hrl | 0.25 | 1 | 1.000 |" in capsys.readouterr().out
+
+
+def test_lost_steps_are_counted_in_the_tile_where_they_are_taken(tmp_path, capsys):
+    def lap(policy: str, tiles_of_steps: list[int]) -> dict:
+        states = [[0.0, 0.0, 0.0, 0.4, k] for k in tiles_of_steps]
+        return {"track": "SLSSSS", "policy": policy, "states": states, "actions": [5] * (len(states) - 1),
+                "finished": True, "steps": len(states) - 1}
+    flat = lap("flat", [0, 0, 1, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 5])
+    hrl = lap("hrl", [0, 0, 0, 1, 1, 1, 2, 2, 3, 3, 3, 4, 4, 4, 5, 5, 5])  # +1 before the turn, +1 on tiles 3, 4
+    assert lost_steps(hrl, flat) == {"turns": 0, "straights 1-2 after a turn": 1, "other straights": 2}
+    folder = tmp_path / "run" / "trajectories"
+    folder.mkdir(parents=True)
+    (folder / "hrl.json").write_text(json.dumps(hrl))
+    (folder / "flat.json").write_text(json.dumps(flat))
+    assert main([str(tmp_path), "--lost-steps"]) == {"run": lost_steps(hrl, flat)}
+    assert "| run | 0 | 1 | 2 | 3 |" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="different tracks"):
+        lost_steps(hrl, {**flat, "track": "SL"})
