@@ -3,9 +3,10 @@
 Forward, tile by tile from the start: every option's outcome is read from up to ``samples_per_cell`` entry
 states of each goal cell reached so far (tile 0: the start state); the outcomes give the next tile's entry
 states. Backward, from the finish: ``C(k, c, g)`` is the mean over the samples of cell ``c`` of
-``min_g' V_g'(n') + C(k + 1, c', g')`` at each outcome ``(c', s')`` of ``g``, where ``n'`` is the grid node
-nearest ``f_{k+1}(s')``: the state the next tile's model samples start from (0 past the finish, ``failure_cost``
-when the option is cut off). A track only leads forward, so one backward pass solves the sampled model exactly
+``V_g*(f_{k+1}(s')) + C(k + 1, c', g*)`` at each outcome ``(c', s')`` of ``g``, where ``g*`` minimises
+``V_g'(n') + C(k + 1, c', g')`` at the grid node ``n'`` nearest ``f_{k+1}(s')``, the state the next tile's model
+samples start from (0 past the finish, ``failure_cost`` when the option is cut off;
+``ContextModel.best_onward``). A track only leads forward, so one backward pass solves the sampled model exactly
 (the fixed point Algorithm 1 approaches by sampling).
 
 Relativisation pays twice here. Model samples are snapped to the value grid's nodes, and an option's
