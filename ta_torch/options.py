@@ -118,17 +118,29 @@ class _SuccessorTable:
     def __init__(self, grid: UniformGrid, table: Table):
         self.table = table
         self.g = table.shape[1]
-        self.action_rows = successor_action_rows(grid, table)  # (M, 9) long
-        self.action_index = self.action_rows * self.g
+        self.action_index = successor_action_rows(grid, table) * self.g  # (M, 9) long
 
     def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
         """``(N, 9)`` interpolated action costs of cars with corners ``(N, C)`` following goals ``goal (N,)``."""
         n, c = corners.index.shape
         index = self.action_index.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
-        values = self.table.padded.view(-1)
-        q = values.index_select(0, index.add_(goal.view(n, 1, 1)).view(-1)).view(n, c, N_ACTIONS)
-        q = q.add_(1.0).clamp_(max=CAP)
-        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+        return successor_costs(self.table.padded, index.add_(goal.view(n, 1, 1)), corners.weight)
+
+
+def successor_costs(values: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``(N, 9)`` interpolated action costs ``min(1 + U, cap)``: ``index (N, C, 9)`` flat positions of each corner's
+    successor values in ``values (R, G)`` (row times ``G`` plus the goal), ``weight (N, C)`` the corners' weights."""
+    n, c, a = index.shape
+    q = values.view(-1).index_select(0, index.view(-1)).view(n, c, a).add_(1.0).clamp_(max=CAP)
+    return (q * weight.to(q.dtype).view(n, c, 1)).sum(1)
+
+
+def interpolate_rows(rows: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``(N, G)`` from each state's corner rows ``rows (N * C, G)`` and weights ``weight (N, C)``: one batched
+    ``(1, C) @ (C, G)`` product per state."""
+    n, c = weight.shape
+    g = rows.shape[1]  # explicit: an empty batch has no size to infer
+    return torch.bmm(weight.to(rows.dtype).view(n, 1, c), rows.view(n, c, g)).view(n, g)
 
 
 class SuccessorPolicy:
@@ -143,13 +155,10 @@ class SuccessorPolicy:
     def tables(self) -> dict[str, Table]:
         return {"succ": self.succ}
 
-    def successor_table(self) -> _SuccessorTable:
+    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
         if self._tables is None:
             self._tables = _SuccessorTable(self.grid, self.succ)
-        return self._tables
-
-    def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
-        return self.successor_table().costs(corners, goal)
+        return self._tables.costs(corners, goal)
 
 
 class AirportsPolicy:
@@ -262,26 +271,26 @@ class OptionSet:
         """``(N, G)`` every option's true cost at option-frame states ``(N, 4)``: one ``(C, G)`` gather and a
         batched ``(1, C) @ (C, G)`` product per state (the same values as ``grid.interpolate`` on ``v_true``)."""
         corners = self.grid.locate(local)
-        n, c = corners.index.shape
-        rows = self.true_costs_at_nodes(corners.index.reshape(-1)).view(n, c, self.n_goals)
-        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, self.n_goals)
+        return interpolate_rows(self.true_costs_at_nodes(corners.index.reshape(-1)), corners.weight)
 
     def true_costs_of(self, corners, goal: torch.Tensor) -> torch.Tensor:
         """``(N,)`` the true cost of option ``goal[i]`` at the state with corners ``corners`` ``(N, C)`` (``grid.locate``
         of option-frame states): ``true_costs_all_goals`` of that option alone, up to float rounding."""
-        if self._true_rows is None:
-            self._true_rows = self.v_true.row_of(self.grid.n_nodes)
         n, c = corners.index.shape
-        rows = self._true_rows.index_select(0, corners.index.reshape(-1)).view(n, c)
+        rows = self._rows().index_select(0, corners.index.reshape(-1)).view(n, c)
         values = self.v_true.padded.view(-1).index_select(0, (rows * self.n_goals + goal[:, None]).view(-1)).view(n, c)
         return (values * corners.weight.to(values.dtype)).sum(1)
 
     def true_costs_at_nodes(self, node: torch.Tensor) -> torch.Tensor:
         """``(N, G)`` every option's true cost at grid nodes ``node (N,)``: the stored values (the cap at nodes the set
         does not hold)."""
+        return self.v_true.padded.index_select(0, self._rows().index_select(0, node))
+
+    def _rows(self) -> torch.Tensor:
+        """``(M,)`` long: every grid node's row of ``v_true.padded`` (made once)."""
         if self._true_rows is None:
             self._true_rows = self.v_true.row_of(self.grid.n_nodes)
-        return self.v_true.padded.index_select(0, self._true_rows.index_select(0, node))
+        return self._true_rows
 
 
 @dataclass
@@ -530,17 +539,12 @@ class MergedTables:
         n, c = corners.index.shape
         values = self.part("succ")
         index = self.action_rows.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
-        index = index.mul_(values.shape[1]).add_(goal.view(n, 1, 1))
-        q = values.view(-1).index_select(0, index.view(-1)).view(n, c, N_ACTIONS)
-        q = q.add_(1.0).clamp_(max=CAP)
-        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+        return successor_costs(values, index.mul_(values.shape[1]).add_(goal.view(n, 1, 1)), corners.weight)
 
     def true_costs(self, corners: Corners) -> torch.Tensor:
         """``(N, G)`` every option's true cost (``OptionSet.true_costs_all_goals``)."""
-        n, c = corners.index.shape
         rows = self.part("v_true").index_select(0, self.true_rows.index_select(0, corners.index.reshape(-1)))
-        rows = rows.view(n, c, self.n_goals)
-        return torch.bmm(corners.weight.to(rows.dtype).view(n, 1, c), rows).view(n, self.n_goals)
+        return interpolate_rows(rows, corners.weight)
 
 
 class OptionExecutor:
