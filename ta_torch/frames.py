@@ -35,6 +35,8 @@ class TrackFrames:
         self.table = track.tile_table()
         finish_index = round(track.finish.heading / HEADING_STEP)
         self.heading_index = torch.cat([track.heading_index(), torch.tensor([finish_index])]).to(torch.float64)
+        t = self.table  # the pose of every tile in one matrix: one gather a batch (``_pose``)
+        self._poses = torch.stack([t.ox, t.oy, t.cos, t.sin, t.mirror, self.heading_index], dim=1)
 
     def mirror(self, tile: torch.Tensor) -> torch.Tensor:
         return self.table.mirror.index_select(0, tile)
@@ -42,21 +44,21 @@ class TrackFrames:
     def is_turn(self, tile: torch.Tensor) -> torch.Tensor:
         return self.table.is_turn.index_select(0, tile) > 0.5
 
-    def _pose(self, tile: torch.Tensor):
-        t = self.table
-        # index_select, not advanced indexing: eager CPU advanced indexing is some 30x slower here
-        return (row.index_select(0, tile) for row in (t.ox, t.oy, t.cos, t.sin, t.mirror))
+    def _pose(self, tile: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(ox, oy, cos, sin, mirror, entry heading index)`` of each car's tile, each ``(N,)``: one ``index_select``
+        of rows (not advanced indexing: eager CPU advanced indexing is some 30x slower here)."""
+        return self._poses.index_select(0, tile).unbind(1)
 
     def to_local(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """World states ``(N, 4)`` of cars in tiles ``(N,)`` -> option-frame states ``(N, 4)``."""
-        ox, oy, c, s, m = self._pose(tile)
+        ox, oy, c, s, m, h0 = self._pose(tile)
         dx, dy = state[:, 0] - ox, state[:, 1] - oy
-        rel = wrap_index(m * (heading_index(state[:, 2]) - self.heading_index.index_select(0, tile)))
+        rel = wrap_index(m * (torch.round(state[:, 2] / HEADING_STEP) - h0))  # one wrap: exact on integers
         return torch.stack([c * dx + s * dy, m * (c * dy - s * dx), rel * HEADING_STEP, state[:, 3]], dim=1)
 
     def to_world(self, local: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """Option-frame states ``(N, 4)`` of cars in tiles ``(N,)`` -> world states ``(N, 4)``."""
-        ox, oy, c, s, m = self._pose(tile)
+        ox, oy, c, s, m, h0 = self._pose(tile)
         lx, ly = local[:, 0], m * local[:, 1]
-        h = wrap_index(self.heading_index.index_select(0, tile) + m * heading_index(local[:, 2]))
+        h = wrap_index(h0 + m * heading_index(local[:, 2]))
         return torch.stack([ox + c * lx - s * ly, oy + s * lx + c * ly, h * HEADING_STEP, local[:, 3]], dim=1)

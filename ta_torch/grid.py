@@ -189,6 +189,54 @@ def locate(
     return Corners(index.long(), weight)
 
 
+class PlanarLocator:
+    """``locate`` for grids of a few shapes (``sizes (T, d)``, one row per shape) that share ``low``, ``spacing``,
+    ``periodic`` and ``exact``, whose interpolated dimensions are the first two (ordinary, not periodic) and whose
+    exact dimensions have the same node counts in every shape: the tile grids of straights and turns, ``(x, y)``
+    interpolated, heading and velocity looked up. For coordinates on nodes in the exact dimensions (their contract,
+    ``UniformGrid``), the same corners and weights as ``locate`` with per-query sizes, bit for bit: the same
+    arithmetic in ``x`` and ``y``; in the exact dimensions each coordinate's nearest node, rounded (``locate``
+    takes the upper node from a fraction of one half, which on a node is the same one). In about a third of its
+    tensor operations: the option executor calls it for every car at every step.
+    """
+
+    def __init__(self, low: Sequence[float], spacing: Sequence[float], sizes: torch.Tensor,
+                 periodic: Sequence[bool], exact: Sequence[bool]):
+        if not self.supports(sizes, periodic, exact):
+            raise ValueError("PlanarLocator: the first two dimensions must be interpolated and not periodic, the "
+                             "others exact with one node count for every shape")
+        self.low, self.spacing = torch.tensor(low, dtype=torch.float64), torch.tensor(spacing, dtype=torch.float64)
+        size = sizes.to(torch.float64)
+        strides = per_query_strides(sizes)
+        # per shape: the last node and the last cell's low node of x and y, and their strides
+        self._rows = torch.cat([size[:, :2] - 1, torch.clamp(size[:, :2] - 2, min=0), strides[:, :2]], dim=1)
+        self._n_exact, self._exact_strides = size[0, 2:], strides[0, 2:]
+        self._periodic = torch.tensor([bool(p) for p in periodic[2:]])
+
+    @staticmethod
+    def supports(sizes: torch.Tensor, periodic: Sequence[bool], exact: Sequence[bool]) -> bool:
+        d = len(exact)
+        return (d >= 2 and sizes.shape[1] == d and not any(exact[:2]) and not any(periodic[:2]) and all(exact[2:])
+                and bool((sizes[:, 2:] == sizes[:1, 2:]).all()))
+
+    def __call__(self, coords: torch.Tensor, shape: torch.Tensor) -> Corners:
+        """Corners ``(N, 4)`` of ``coords (N, d)`` (float64), query ``n`` on the grid of shape ``shape[n]`` (long)."""
+        t_all = (coords - self.low) / self.spacing
+        rows = self._rows.index_select(0, shape)
+        last, cell_low, stride = rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]
+        t = torch.minimum(t_all[:, :2].clamp(min=0), last)
+        i0 = torch.minimum(torch.floor(t), cell_low)
+        f = t - i0
+        pairs = torch.stack([i0 * stride, torch.minimum(i0 + 1, last) * stride], dim=2)  # (N, 2, 2): (dim, lo/hi)
+        near = torch.round(t_all[:, 2:])  # the exact dimensions' nodes: wrapped where periodic, else clamped
+        n = self._n_exact
+        near = torch.where(self._periodic, torch.remainder(near, n), torch.minimum(near.clamp(min=0), n - 1))
+        base = near @ self._exact_strides  # exact integers in float64
+        index = (base[:, None, None] + pairs[:, 0, :, None] + pairs[:, 1, None, :]).flatten(1)
+        w = torch.stack([1.0 - f, f], dim=2)
+        return Corners(index.long(), (w[:, 0, :, None] * w[:, 1, None, :]).flatten(1))
+
+
 def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | None = None) -> torch.Tensor:
     """Multilinear interpolation of value tables.
 

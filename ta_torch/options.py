@@ -30,11 +30,11 @@ import torch
 
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.grid import Corners, UniformGrid, locate, per_query_strides
+from ta_torch.grid import Corners, PlanarLocator, UniformGrid, locate, per_query_strides
 from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
-from ta_torch.sim import N_ACTIONS, TrackSim
+from ta_torch.sim import N_ACTIONS, SPEED_STEP, STRAIGHT_ON, StepResult, TrackSim
 from ta_torch.track import exit_frame
 
 TILE_KINDS = ("S", "L")  # the two option sets; "R" tiles use "L" mirrored
@@ -476,6 +476,9 @@ class MergedTables:
         self.size = torch.tensor([straight.grid.size, turn.grid.size])
         self.node_offset = torch.tensor([0, straight.grid.n_nodes])
         self._shape_rows = torch.cat([self.size.double(), per_query_strides(self.size)], dim=1)  # (2, 2 d)
+        g = self.grid  # the tile grids' pattern ((x, y) interpolated, heading and velocity exact): the fast path
+        self._planar = (PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
+                        if PlanarLocator.supports(self.size, g.periodic, g.exact) else None)
         self.n_goals = straight.n_goals
         self._parts: dict[str, torch.Tensor] = {}
         self._action_rows: torch.Tensor | None = None
@@ -530,8 +533,11 @@ class MergedTables:
         """Corners ``(N, C)`` in the merged node numbering of option-frame states ``(N, 4)`` on tiles of type
         ``turn (N,)`` (long, 1 for "L")."""
         g, d = self.grid, self.grid.ndim
-        rows = self._shape_rows.index_select(0, turn)  # each car's grid size and strides
-        corners = locate(local, g.low, g.spacing, rows[:, :d], g.periodic, g.exact, strides=rows[:, d:])
+        if self._planar is not None and local.dtype == torch.float64:
+            corners = self._planar(local, turn)
+        else:
+            rows = self._shape_rows.index_select(0, turn)  # each car's grid size and strides
+            corners = locate(local, g.low, g.spacing, rows[:, :d], g.periodic, g.exact, strides=rows[:, d:])
         return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
@@ -588,20 +594,39 @@ class OptionExecutor:
         """Track actions ``(N,)`` of cars following option ``goal (N,)`` (in the option frame's numbering)."""
         local = self.frames.to_local(state, tile)
         crash_ahead = self.sim.crash_ahead(state, tile)  # on the track: past the exit it depends on the next tile
+        costs = self.action_costs(local, tile, goal)
+        return recode_action(greedy(costs, local[:, 3], crash_ahead), self.frames.mirror(tile))
+
+    def step(self, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor) -> StepResult:
+        """``sim.step(state, tile, act(state, tile, goal))``, the same actions and results, with the stopped cars'
+        look-ahead (``TrackSim.crash_ahead``) simulated only where it matters: each car acts as if speeding up
+        straight on were safe, and the stopped cars that chose it and crashed choose again without it, from the
+        same action costs, and step again (the look-ahead would have said exactly that; any other choice is the
+        same with or without it)."""
+        local = self.frames.to_local(state, tile)
+        costs, mirror = self.action_costs(local, tile, goal), self.frames.mirror(tile)
+        action = recode_action(greedy(costs, local[:, 3]), mirror)
+        out = self.sim.step(state, tile, action)
+        redo = ((local[:, 3] < SPEED_STEP / 2) & (action == STRAIGHT_ON) & out.crashed).nonzero().flatten()
+        if len(redo):  # distinct cars: plain index copies
+            unsafe = torch.ones(len(redo), dtype=torch.bool)
+            again = recode_action(greedy(costs.index_select(0, redo), local[:, 3].index_select(0, redo), unsafe),
+                                  mirror.index_select(0, redo))
+            fix = self.sim.step(state.index_select(0, redo), tile.index_select(0, redo), again)
+            out = StepResult(*(field.index_copy(0, redo, part) for field, part in zip(out, fix)))
+        return out
+
+    def action_costs(self, local: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """``(N, 9)`` interpolated option-frame action costs of cars at option-frame states ``local (N, 4)`` in
+        tiles ``(N,)`` following options ``goal (N,)`` (``OptionSet.greedy_actions`` is greedy on them)."""
         if self.merged is not None:
-            costs = self.merged.action_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)), goal)
-            return recode_action(greedy(costs, local[:, 3], crash_ahead), self.frames.mirror(tile))
-        action = torch.empty(state.shape[0], dtype=torch.long)
+            return self.merged.action_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)), goal)
+        out = torch.empty(local.shape[0], N_ACTIONS)
         for opts, idx in self._by_kind(tile):
-            part = local if idx is None else local.index_select(0, idx)
-            g = goal if idx is None else goal.index_select(0, idx)
-            crash = crash_ahead if crash_ahead is None or idx is None else crash_ahead.index_select(0, idx)
-            chosen = opts.greedy_actions(part, g, crash)
             if idx is None:
-                action = chosen
-            else:
-                action[idx] = chosen
-        return recode_action(action, self.frames.mirror(tile))
+                return opts.policy.costs(opts.grid.locate(local), goal)
+            out[idx] = opts.policy.costs(opts.grid.locate(local.index_select(0, idx)), goal.index_select(0, idx))
+        return out
 
     def exit_cell(self, state: torch.Tensor, left_tile: torch.Tensor) -> torch.Tensor:
         """Goal cell ``(N,)`` of cars that just left ``left_tile``, in that tile's option frame."""
@@ -649,7 +674,7 @@ def run_options(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tenso
         if len(idx) == 0:
             break
         s, k = state.index_select(0, idx), tile.index_select(0, idx)
-        out = executor.sim.step(s, k, executor.act(s, k, goal.index_select(0, idx)))
+        out = executor.step(s, k, goal.index_select(0, idx))
         state[idx], tile[idx] = out.state, out.tile
         steps[idx] += 1
         finished[idx] = out.finished

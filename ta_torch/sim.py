@@ -23,6 +23,7 @@ from ta_torch.track import (
     TURN_CENTRE_Y,
     TURN_R_IN,
     TURN_R_OUT,
+    TileRows,
     TileTable,
     Track,
     exit_frame,
@@ -72,10 +73,9 @@ def action_deltas(action: torch.Tensor, dtype: torch.dtype = torch.float64) -> t
 
 
 def wrap_index(index: torch.Tensor) -> torch.Tensor:
-    """Heading lattice index (float holding integers) -> ``[-18, 18)``; valid for inputs in ``[-54, 54)``."""
+    """Heading lattice index (float holding integers) -> ``[-18, 18)``, by ``remainder`` (exact on integers)."""
     half = N_HEADINGS // 2
-    index = torch.where(index >= half, index - N_HEADINGS, index)
-    return torch.where(index < -half, index + N_HEADINGS, index)
+    return torch.remainder(index + half, N_HEADINGS) - half
 
 
 def heading_index(heading: torch.Tensor) -> torch.Tensor:
@@ -208,12 +208,12 @@ class TrackSim:
         self.track = track
         self.n_tiles = track.n_tiles
         self.table = track.tile_table()
-        self._step = track_step
-        if compile:
-            self._step = torch.compile(track_step, dynamic=True, fullgraph=True)
+        self._step, self._gathered = track_step, TileRows(self.table)
+        if compile:  # inductor gathers the 1-D tables faster than rows of a matrix
+            self._step, self._gathered = torch.compile(track_step, dynamic=True, fullgraph=True), self.table
 
     def step(self, state: torch.Tensor, tile: torch.Tensor, action: torch.Tensor) -> StepResult:
-        return self._step(self.table, self.n_tiles, state, tile, action)
+        return self._step(self._gathered, self.n_tiles, state, tile, action)
 
     def start(self, n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
         """``n`` cars at the start state (``start_states``)."""

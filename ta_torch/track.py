@@ -94,6 +94,17 @@ class TileTable(NamedTuple):
         return TileTable(*(row.index_select(0, tile) for row in self))
 
 
+class TileRows:
+    """A ``TileTable`` as one ``(K + 1, 8)`` matrix, for the eager step: ``gather`` reads each car's constants in one
+    ``index_select`` of rows, not eight of 1-D tables (the same numbers; the columns it returns are strided views)."""
+
+    def __init__(self, table: TileTable):
+        self.rows = torch.stack(tuple(table), dim=1)
+
+    def gather(self, tile: torch.Tensor) -> TileTable:
+        return TileTable(*self.rows.index_select(0, tile).unbind(1))
+
+
 @dataclass(frozen=True)
 class Track:
     """A validated track: a start pose and a string of tiles laid end to end.

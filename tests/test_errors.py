@@ -76,6 +76,8 @@ BAD_CONFIGS = [
     case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit " + POSITIVE + " 0"),
     case("abstract.precompute=maybe", ValueError, r"abstract\.precompute must be true or false; got 'maybe'"),
     case(["abstract=qlearning", "abstract.explore_cars=0"], ValueError, r"abstract\.explore_cars " + POSITIVE + " 0"),
+    case(["abstract=qlearning", "abstract.threads=0"], ValueError, r"abstract\.threads " + POSITIVE + " 0"),
+    case("abstract.threads=-2", ValueError, r"abstract\.threads " + POSITIVE + " -2"),
     # memory
     case(["low_level=qlearning", "low_level.n_cars=10000000000"], MemoryBudgetError,
          r"the flat stage needs about [\d.]+ GiB .*10000000000 cars [\d.]+ GiB.* GiB is available; "

@@ -232,3 +232,32 @@ def test_broadcast_corners_match_the_corner_loop_bit_for_bit(exact, per_query, d
     got = locate(coords, low, spacing, size, periodic, exact)
     assert torch.equal(got.index, index)
     assert got.weight.dtype == weight.dtype and torch.equal(got.weight, weight)
+
+
+def test_planar_locator_matches_locate_bit_for_bit():
+    """``PlanarLocator`` (the executor's fast path for the tile grids) gives ``locate``'s corners and weights with
+    per-query sizes, bit for bit, for coordinates on nodes in the exact dimensions: inside, outside and on grid
+    lines in x and y, headings around the whole circle and beyond, speeds past both ends; it refuses grids whose
+    pattern it does not cover."""
+    from ta_torch.grid import PlanarLocator
+
+    gen = torch.Generator().manual_seed(4)
+    low, spacing = (0.0, -0.5, -math.pi, 0.0), (0.05, 0.05, math.radians(10.0), 0.1)
+    periodic, exact = (False, False, True, False), (False, False, True, True)
+    sizes = torch.tensor([[21, 21, 36, 5], [41, 41, 36, 5]])
+    n = 4000
+    coords = torch.stack([torch.rand(n, generator=gen, dtype=torch.float64) * 2.6 - 0.3,
+                          torch.rand(n, generator=gen, dtype=torch.float64) * 2.6 - 0.8,
+                          torch.randint(-40, 40, (n,), generator=gen).double() * math.radians(10.0),
+                          torch.randint(-1, 7, (n,), generator=gen).double() * 0.1], dim=1)
+    coords[:500, :2] = torch.round(coords[:500, :2] / 0.05) * 0.05  # on grid lines
+    shape = torch.randint(0, 2, (n,), generator=gen)
+    want = locate(coords, low, spacing, sizes[shape], periodic, exact)
+    got = PlanarLocator(low, spacing, sizes, periodic, exact)(coords, shape)
+    assert torch.equal(got.index, want.index) and torch.equal(got.weight, want.weight)
+    for bad_periodic, bad_exact, bad_sizes in (((True, False, True, False), exact, sizes),
+                                              (periodic, (False, True, True, True), sizes),
+                                              (periodic, exact, torch.tensor([[21, 21, 36, 5], [41, 41, 18, 5]]))):
+        assert not PlanarLocator.supports(bad_sizes, bad_periodic, bad_exact)
+        with pytest.raises(ValueError, match="PlanarLocator"):
+            PlanarLocator(low, spacing, bad_sizes, bad_periodic, bad_exact)

@@ -200,6 +200,41 @@ def test_merged_tables_act_and_cost_as_each_sets_own_tables(read_first):
     assert library.sets["L"].policy.succ.padded.untyped_storage().data_ptr() == part.untyped_storage().data_ptr()
 
 
+@pytest.mark.parametrize("merged", [True, False])
+def test_executor_step_is_sim_step_of_act(merged):
+    """``OptionExecutor.step`` (stopped cars' look-ahead only where a chosen straight-on crashed) gives the states,
+    tiles and flags of ``sim.step(state, tile, act(state, tile, goal))``, bit for bit, for cars of both tile types,
+    a third of them stopped and some of those facing a wall: the path that chooses again is taken."""
+    from ta_torch import options
+    from ta_torch.frames import TrackFrames, recode_action
+    from ta_torch.options import OptionExecutor
+    from ta_torch.sim import STRAIGHT_ON
+    from ta_torch.track import standard_track
+
+    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1),
+                                     torch.Generator().manual_seed(5))
+    track = standard_track("m2")
+    executor = OptionExecutor(library, TrackFrames(track))
+    if not merged:
+        executor.merged = None
+    gen = torch.Generator().manual_seed(7)
+    tile = torch.randint(0, track.n_tiles, (4000,), generator=gen)
+    kinds = ["L" if turn else "S" for turn in executor.kind_of_tile[tile].tolist()]
+    local = torch.stack([random_states(k, 1, seed=100 + i)[0] for i, k in enumerate(kinds)])
+    local[::3, 3] = 0.0
+    state = TrackFrames(track).to_world(local, tile)
+    goal = torch.randint(0, 6, (len(tile),), generator=gen)
+    want = executor.sim.step(state, tile, executor.act(state, tile, goal))
+    got = executor.step(state, tile, goal)
+    for name, a, b in zip(want._fields, got, want):
+        assert torch.equal(a, b), name
+    # the choice made again: stopped cars whose straight-on, taken as safe, crashed
+    careless = executor.sim.step(state, tile, recode_action(
+        greedy(executor.action_costs(local, tile, goal), local[:, 3]), executor.frames.mirror(tile)))
+    chose_straight = greedy(executor.action_costs(local, tile, goal), local[:, 3]) == STRAIGHT_ON
+    assert int((chose_straight & (local[:, 3] == 0) & careless.crashed).sum()) > 0
+
+
 def test_successor_action_rows_match_every_nodes_successors():
     """``successor_action_rows`` (the held nodes' successors only) gives what every node's successors, the nodes not
     held set to the banned node, give: the cap row where the table holds no successor."""

@@ -287,3 +287,12 @@ def test_compiled_step_matches_eager():
             torch.testing.assert_close(got, want, atol=1e-12, rtol=0, msg=name)
         else:
             assert torch.equal(got, want), name
+
+
+def test_wrap_index_wraps_every_integer_into_one_turn():
+    """``wrap_index`` maps each integer heading index to the one in ``[-18, 18)`` that is congruent modulo 36."""
+    from ta_torch.sim import wrap_index
+
+    index = torch.arange(-200, 200, dtype=torch.float64)
+    got = wrap_index(index)
+    assert bool(((got >= -18) & (got < 18)).all()) and bool((torch.remainder(got - index, 36) == 0).all())

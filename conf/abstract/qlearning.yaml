@@ -20,3 +20,4 @@ stuck_slack: 3           # ... and so does one running this many steps longer th
 lap_step_limit: 2000
 failure_cost: 1000.0
 seed: ${seed}
+threads: 1               # the stage's batches are small: a second thread mostly spins (README)

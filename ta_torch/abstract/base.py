@@ -55,6 +55,8 @@ def check_settings(learner, counts: tuple[str, ...]) -> None:
     """Refuse step limits and counts below one and failure costs that are not positive."""
     for key in counts:
         check_positive_int(f"abstract.{key}", getattr(learner, key), AbstractError)
+    if learner.threads is not None:
+        check_positive_int("abstract.threads", learner.threads, AbstractError)
     if not (isinstance(learner.failure_cost, (int, float)) and 0 < learner.failure_cost < float("inf")):
         raise AbstractError("abstract.failure_cost must be a positive finite cost (steps); "
                             f"got {learner.failure_cost!r}")

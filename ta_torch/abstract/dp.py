@@ -24,7 +24,7 @@ import torch
 
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import no_log
+from ta_torch.learners.base import no_log, torch_threads
 from ta_torch.option_model import (
     ContextModel,
     ModelSettings,
@@ -107,13 +107,8 @@ class AbstractDP:
             if table.settings != self.outcome_settings:
                 raise OptionModelError(f"option model {name} was built with {table.settings}, but abstract has "
                                        f"{self.outcome_settings}")
-        threads = torch.get_num_threads()
-        if self.threads is not None:
-            torch.set_num_threads(self.threads)
-        try:
+        with torch_threads(self.threads):
             return self._learn(track, library, log, dict(model or {}))
-        finally:
-            torch.set_num_threads(threads)
 
     def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractResult:
         gen = torch.Generator().manual_seed(self.seed)

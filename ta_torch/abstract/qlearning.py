@@ -38,7 +38,7 @@ import torch
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.errors import check_rates
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import no_log
+from ta_torch.learners.base import no_log, torch_threads
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
@@ -162,6 +162,9 @@ class AbstractQLearning:
         lap_step_limit: a car driving longer than this since its restart restarts (its last option fails).
         failure_cost: cost recorded for a failed option.
         seed: seed of the stage's ``torch.Generator``.
+        threads: torch threads for this stage (None: leave them as they are). Its batches are a few thousand cars:
+            a second thread mostly spins, doubling the stage's CPU time for the same wall time (measured on m4:
+            2.5 s CPU in 1.3 s with 2 threads, 1.2 s in 1.2 s with one).
 
     The defaults ``explore_cars=512`` and ``sweep_lag=0.5`` were chosen on the tuning tracks (``tune_random``: mean
     regret 3.7%, max 4.5% over its 10 tracks, against 4.0% and 5.9% with 2048 and 0.1; a third fewer batched steps,
@@ -189,6 +192,7 @@ class AbstractQLearning:
     lap_step_limit: int = 2000
     failure_cost: float = 1000.0
     seed: int = 0
+    threads: int | None = 1
 
     def __post_init__(self):
         check_settings(self, ("n_cars", "explore_cars", "explore_window", "min_entries", "samples_per_cell", "option_step_limit", "stuck_slack",
@@ -214,6 +218,10 @@ class AbstractQLearning:
         return {"name": "qlearning", **asdict(self)}
 
     def learn(self, track: Track, library: OptionLibrary, model=None, log=no_log) -> AbstractResult:
+        with torch_threads(self.threads):
+            return self._learn(track, library, log)
+
+    def _learn(self, track: Track, library: OptionLibrary, log) -> AbstractResult:
         run = _Run(self, track, library, log)
         cars = run.restart(*run.at_start(self.explore_cars), self.epsilon_explore)
         explored = 0
@@ -300,7 +308,7 @@ class _Run:
         result, the cars entering their next tile (``going``), their cells there and their scores and costs."""
         lrn, (_, n_cells, n_goals) = self.learner, self.sizes
         ex = self.executor
-        out = ex.sim.step(cars.state, cars.tile, ex.act(cars.state, cars.tile, cars.goal))
+        out = ex.step(cars.state, cars.tile, cars.goal)
         cars.option_age += 1
         cars.lap_age += 1
         failed = ~(out.advanced | out.finished) & ((cars.option_age >= cars.limit) |

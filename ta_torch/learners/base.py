@@ -77,16 +77,22 @@ def node_stall_mask(domain) -> torch.Tensor:
 
 
 @contextlib.contextmanager
-def single_threaded_ops() -> Iterator[None]:
-    """Torch ops on one thread inside (restored after). The learners' batched ops are small (a slab that fits the
-    cache): splitting each over threads costs more than it saves, and on a machine whose cores are busy OpenMP's
-    waiting threads make a run many times slower. Parallel work goes to ``map_workers`` instead."""
+def torch_threads(n: int | None) -> Iterator[None]:
+    """Torch ops on ``n`` intra-op threads inside (restored after; None: leave them as they are)."""
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+    if n is not None:
+        torch.set_num_threads(n)
     try:
         yield
     finally:
         torch.set_num_threads(threads)
+
+
+def single_threaded_ops() -> contextlib.AbstractContextManager:
+    """Torch ops on one thread inside (restored after). The learners' batched ops are small (a slab that fits the
+    cache): splitting each over threads costs more than it saves, and on a machine whose cores are busy OpenMP's
+    waiting threads make a run many times slower. Parallel work goes to ``map_workers`` instead."""
+    return torch_threads(1)
 
 
 def map_workers(fn: Callable, items: Iterable, workers: int) -> list:
