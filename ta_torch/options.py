@@ -322,11 +322,14 @@ class OptionLibrary:
 
     def read(self, kinds=TILE_KINDS, names: tuple[str, ...] | None = None) -> None:
         """Read (and check and decompress) now the tables of the option sets of ``kinds`` not read yet: all of them,
-        or those ``names`` (``"v_true"``: the true costs alone)."""
+        or those ``names`` (``"v_true"``: the true costs alone); with both sets' successor values, their merged
+        successor rows too (``MergedTables.action_rows``: an index of the library's, not of a track)."""
         if all(k in kinds for k in TILE_KINDS) and MergedTables.supports(self.sets):
             for name in ("succ", "v_true"):  # both sets' tables read into one buffer each (no copy later)
                 if names is None or name in names:
                     self.merged().part(name)
+            if names is None or "succ" in names:  # and the successor rows of every node, which running options reads
+                self.merged().action_rows  # noqa: B018 - building it is the point
         for kind in kinds:
             for name, table in self.sets[kind].tables().items():
                 if names is None or name in names:
