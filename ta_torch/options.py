@@ -624,11 +624,13 @@ class OptionExecutor:
         tiles ``(N,)`` following options ``goal (N,)`` (``OptionSet.greedy_actions`` is greedy on them)."""
         if self.merged is not None:
             return self.merged.action_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)), goal)
-        out = torch.empty(local.shape[0], N_ACTIONS)
+        out = None
         for opts, idx in self._by_kind(tile):
             if idx is None:
                 return opts.policy.costs(opts.grid.locate(local), goal)
-            out[idx] = opts.policy.costs(opts.grid.locate(local.index_select(0, idx)), goal.index_select(0, idx))
+            part = opts.policy.costs(opts.grid.locate(local.index_select(0, idx)), goal.index_select(0, idx))
+            out = part.new_empty(local.shape[0], N_ACTIONS) if out is None else out  # the tables' own dtype
+            out[idx] = part  # distinct cars
         return out
 
     def exit_cell(self, state: torch.Tensor, left_tile: torch.Tensor) -> torch.Tensor:

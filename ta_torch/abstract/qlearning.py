@@ -163,8 +163,8 @@ class AbstractQLearning:
         failure_cost: cost recorded for a failed option.
         seed: seed of the stage's ``torch.Generator``.
         threads: torch threads for this stage (None: leave them as they are). Its batches are a few thousand cars:
-            a second thread mostly spins, doubling the stage's CPU time for the same wall time (measured on m4:
-            2.5 s CPU in 1.3 s with 2 threads, 1.2 s in 1.2 s with one).
+            a second thread mostly spins, nearly doubling the stage's CPU time for the same wall time (README,
+            Choices).
 
     The defaults ``explore_cars=512`` and ``sweep_lag=0.5`` were chosen on the tuning tracks (``tune_random``: mean
     regret 3.7%, max 4.5% over its 10 tracks, against 4.0% and 5.9% with 2048 and 0.1; a third fewer batched steps,
