@@ -132,10 +132,9 @@ def locate(
     size: Sequence[int] | torch.Tensor,
     periodic: Sequence[bool],
     exact: Sequence[bool],
-    strides: torch.Tensor | None = None,
 ) -> Corners:
     """Functional form of ``UniformGrid.locate``; ``size`` is a tuple or an ``(N, d)`` tensor of per-query node
-    counts (long or float), then optionally with their ``strides`` (``per_query_strides``: computed if not given)."""
+    counts."""
     per_query = isinstance(size, torch.Tensor)
     dims, dtype = coords.shape[1], coords.dtype
     low_t, spacing_t, blocks = _blocks(tuple(low), tuple(spacing), None if per_query else tuple(size),
@@ -146,7 +145,7 @@ def locate(
     t_all = (coords - low_t) / spacing_t
     if per_query:
         n_all = size.to(dtype)
-        stride_all = per_query_strides(size) if strides is None else strides
+        stride_all = per_query_strides(size)
     offsets: list = [None] * dims  # (low, high) node offsets of each dimension, in float64
     fracs: list = [None] * dims
     for wrap, cols, pick, fixed in blocks:

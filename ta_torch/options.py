@@ -30,7 +30,7 @@ import torch
 
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.grid import Corners, PlanarLocator, UniformGrid, locate, per_query_strides
+from ta_torch.grid import Corners, PlanarLocator, UniformGrid
 from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
@@ -478,10 +478,8 @@ class MergedTables:
         self.grid = straight.grid
         self.size = torch.tensor([straight.grid.size, turn.grid.size])
         self.node_offset = torch.tensor([0, straight.grid.n_nodes])
-        self._shape_rows = torch.cat([self.size.double(), per_query_strides(self.size)], dim=1)  # (2, 2 d)
-        g = self.grid  # the tile grids' pattern ((x, y) interpolated, heading and velocity exact): the fast path
-        self._planar = (PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
-                        if PlanarLocator.supports(self.size, g.periodic, g.exact) else None)
+        g = self.grid  # the tile grids' pattern: (x, y) interpolated, heading and velocity exact
+        self._locator = PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
         self.n_goals = straight.n_goals
         self._parts: dict[str, torch.Tensor] = {}
         self._action_rows: torch.Tensor | None = None
@@ -489,14 +487,16 @@ class MergedTables:
 
     @staticmethod
     def supports(sets: dict[str, OptionSet]) -> bool:
-        """Whether both sets act on successor values over grids that differ in size alone, with as many goals."""
+        """Whether both sets act on successor values over grids that differ in size alone, with as many goals,
+        of the pattern ``grid.PlanarLocator`` locates in (every tile grid this project makes)."""
         if not all(k in sets for k in TILE_KINDS):
             return False
         straight, turn = sets["S"], sets["L"]
         a, b = straight.grid, turn.grid
         return (isinstance(straight.policy, SuccessorPolicy) and isinstance(turn.policy, SuccessorPolicy)
                 and straight.n_goals == turn.n_goals
-                and (a.low, a.spacing, a.periodic, a.exact) == (b.low, b.spacing, b.periodic, b.exact))
+                and (a.low, a.spacing, a.periodic, a.exact) == (b.low, b.spacing, b.periodic, b.exact)
+                and PlanarLocator.supports(torch.tensor([a.size, b.size]), a.periodic, a.exact))
 
     def part(self, name: str) -> torch.Tensor:
         """``(R_S + 1 + R_L + 1, G)``: table ``name`` ("succ" or "v_true") of both sets, back to back, placed in one
@@ -535,12 +535,7 @@ class MergedTables:
     def locate(self, local: torch.Tensor, turn: torch.Tensor) -> Corners:
         """Corners ``(N, C)`` in the merged node numbering of option-frame states ``(N, 4)`` on tiles of type
         ``turn (N,)`` (long, 1 for "L")."""
-        g, d = self.grid, self.grid.ndim
-        if self._planar is not None and local.dtype == torch.float64:
-            corners = self._planar(local, turn)
-        else:
-            rows = self._shape_rows.index_select(0, turn)  # each car's grid size and strides
-            corners = locate(local, g.low, g.spacing, rows[:, :d], g.periodic, g.exact, strides=rows[:, d:])
+        corners = self._locator(local, turn)
         return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
