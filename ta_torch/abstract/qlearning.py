@@ -315,9 +315,10 @@ class _Run:
                                                    (cars.lap_age >= lrn.lap_step_limit))
         ended = (out.advanced | out.finished | failed).nonzero().flatten()
         going = out.advanced.nonzero().flatten()
-        new_cell = ex.exit_cell(out.state.index_select(0, going), cars.tile.index_select(0, going))
+        entered = out.state.index_select(0, going)
+        new_cell = ex.exit_cell(entered, cars.tile.index_select(0, going))
         next_tile = out.tile.index_select(0, going)
-        scores, costs = self._scores(out.state.index_select(0, going), next_tile, new_cell)
+        scores, costs = self._scores(entered, next_tile, new_cell)
         if len(ended):
             known = self.counts.view(-1, n_goals).index_select(0, next_tile * n_cells + new_cell) > 0
             target = torch.zeros(len(cars.tile), dtype=torch.float32)
