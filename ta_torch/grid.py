@@ -195,8 +195,8 @@ class PlanarLocator:
     interpolated, heading and velocity looked up. For coordinates on nodes in the exact dimensions (their contract,
     ``UniformGrid``), the same corners and weights as ``locate`` with per-query sizes, bit for bit: the same
     arithmetic in ``x`` and ``y``; in the exact dimensions each coordinate's nearest node, rounded (``locate``
-    takes the upper node from a fraction of one half, which on a node is the same one). In about a third of its
-    tensor operations: the option executor calls it for every car at every step.
+    takes the upper node from a fraction of one half, which on a node is the same one). In a fraction of its time:
+    the option executor calls it for every car at every step.
     """
 
     def __init__(self, low: Sequence[float], spacing: Sequence[float], sizes: torch.Tensor,
@@ -207,10 +207,11 @@ class PlanarLocator:
         self.low, self.spacing = torch.tensor(low, dtype=torch.float64), torch.tensor(spacing, dtype=torch.float64)
         size = sizes.to(torch.float64)
         strides = per_query_strides(sizes)
-        # per shape: the last node and the last cell's low node of x and y, and their strides
-        self._rows = torch.cat([size[:, :2] - 1, torch.clamp(size[:, :2] - 2, min=0), strides[:, :2]], dim=1)
-        self._n_exact, self._exact_strides = size[0, 2:], strides[0, 2:]
-        self._periodic = torch.tensor([bool(p) for p in periodic[2:]])
+        # per shape (a column each): the last node and the last cell's low node of x and y, and their strides
+        self._columns = torch.cat([size[:, :2] - 1, torch.clamp(size[:, :2] - 2, min=0), strides[:, :2]], dim=1).t()
+        self._columns = self._columns.contiguous()
+        # the exact dimensions: (periodic, node count, stride), the same for every shape
+        self._exact = [(bool(p), float(n), float(st)) for p, n, st in zip(periodic[2:], size[0, 2:], strides[0, 2:])]
 
     @staticmethod
     def supports(sizes: torch.Tensor, periodic: Sequence[bool], exact: Sequence[bool]) -> bool:
@@ -219,21 +220,27 @@ class PlanarLocator:
                 and bool((sizes[:, 2:] == sizes[:1, 2:]).all()))
 
     def __call__(self, coords: torch.Tensor, shape: torch.Tensor) -> Corners:
-        """Corners ``(N, 4)`` of ``coords (N, d)`` (float64), query ``n`` on the grid of shape ``shape[n]`` (long)."""
-        t_all = (coords - self.low) / self.spacing
-        rows = self._rows.index_select(0, shape)
-        last, cell_low, stride = rows[:, 0:2], rows[:, 2:4], rows[:, 4:6]
-        t = torch.minimum(t_all[:, :2].clamp(min=0), last)
-        i0 = torch.minimum(torch.floor(t), cell_low)
-        f = t - i0
-        pairs = torch.stack([i0 * stride, torch.minimum(i0 + 1, last) * stride], dim=2)  # (N, 2, 2): (dim, lo/hi)
-        near = torch.round(t_all[:, 2:])  # the exact dimensions' nodes: wrapped where periodic, else clamped
-        n = self._n_exact
-        near = torch.where(self._periodic, torch.remainder(near, n), torch.minimum(near.clamp(min=0), n - 1))
-        base = near @ self._exact_strides  # exact integers in float64
-        index = (base[:, None, None] + pairs[:, 0, :, None] + pairs[:, 1, None, :]).flatten(1)
-        w = torch.stack([1.0 - f, f], dim=2)
-        return Corners(index.long(), (w[:, 0, :, None] * w[:, 1, None, :]).flatten(1))
+        """Corners ``(N, 4)`` of ``coords (N, d)`` (float64), query ``n`` on the grid of shape ``shape[n]`` (long).
+        Column by column, on ``(N,)`` vectors: as many operations as broadcasting ``(N, 2, 2)`` blocks, each a
+        plain pass over memory."""
+        t = ((coords - self.low) / self.spacing).t()  # (d, N)
+        last_x, last_y, low_x, low_y, stride_x, stride_y = self._columns.index_select(1, shape)
+        tx = torch.minimum(t[0].clamp(min=0), last_x)
+        ty = torch.minimum(t[1].clamp(min=0), last_y)
+        ix = torch.minimum(torch.floor(tx), low_x)
+        iy = torch.minimum(torch.floor(ty), low_y)
+        fx, fy = tx - ix, ty - iy
+        x0, x1 = ix * stride_x, torch.minimum(ix + 1, last_x) * stride_x
+        y0, y1 = iy * stride_y, torch.minimum(iy + 1, last_y) * stride_y
+        base = None  # the exact dimensions' nodes: each coordinate's nearest, wrapped where periodic, else clamped
+        for k, (periodic, n, stride) in enumerate(self._exact):  # a loop over dimensions
+            near = torch.round(t[2 + k])
+            # wrapped by floor: exact on whole numbers (the same as torch.remainder, in fewer cycles)
+            near = near - n * torch.floor(near / n) if periodic else near.clamp_(0, n - 1)
+            base = near * stride if base is None else base + near * stride
+        index = torch.stack([base + x0 + y0, base + x0 + y1, base + x1 + y0, base + x1 + y1], dim=1)
+        wx, wy = 1.0 - fx, 1.0 - fy
+        return Corners(index.long(), torch.stack([wx * wy, wx * fy, fx * wy, fx * fy], dim=1))
 
 
 def interpolate(table: torch.Tensor, corners: Corners, batch: torch.Tensor | None = None) -> torch.Tensor:

@@ -117,22 +117,30 @@ class _SuccessorTable:
 
     def __init__(self, grid: UniformGrid, table: Table):
         self.table = table
-        self.g = table.shape[1]
-        self.action_index = successor_action_rows(grid, table) * self.g  # (M, 9) long
+        self.action_index = flat_action_index(successor_action_rows(grid, table), table.shape[0] + 1, table.shape[1])
 
     def costs(self, corners, goal: torch.Tensor) -> torch.Tensor:
         """``(N, 9)`` interpolated action costs of cars with corners ``(N, C)`` following goals ``goal (N,)``."""
-        n, c = corners.index.shape
-        index = self.action_index.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
-        return successor_costs(self.table.padded, index.add_(goal.view(n, 1, 1)), corners.weight)
+        return successor_costs(self.table.padded, self.action_index, corners, goal)
 
 
-def successor_costs(values: torch.Tensor, index: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """``(N, 9)`` interpolated action costs ``min(1 + U, cap)``: ``index (N, C, 9)`` flat positions of each corner's
-    successor values in ``values (R, G)`` (row times ``G`` plus the goal), ``weight (N, C)`` the corners' weights."""
-    n, c, a = index.shape
-    q = values.view(-1).index_select(0, index.view(-1)).view(n, c, a).add_(1.0).clamp_(max=CAP)
-    return (q * weight.to(q.dtype).view(n, c, 1)).sum(1)
+def flat_action_index(rows: torch.Tensor, n_rows: int, n_goals: int) -> torch.Tensor:
+    """``(M, 9)``: successor rows ``rows (M, 9)`` of a table ``(n_rows, n_goals)`` as flat positions of each row's
+    first value (``row * G``), in int32 where every flat position fits (half the bytes the executor gathers for
+    every car at every step), else int64."""
+    dtype = torch.int32 if n_rows * n_goals <= torch.iinfo(torch.int32).max else torch.long
+    return (rows * n_goals).to(dtype)
+
+
+def successor_costs(values: torch.Tensor, action_index: torch.Tensor, corners, goal: torch.Tensor) -> torch.Tensor:
+    """``(N, 9)`` interpolated action costs ``min(1 + U, cap)`` of cars with corners ``(N, C)`` following goals
+    ``goal (N,)``: ``action_index (M, 9)`` is every node's successors' flat positions in ``values (R, G)``
+    (``flat_action_index``)."""
+    n, c = corners.index.shape
+    index = action_index.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
+    index.add_(goal.to(index.dtype).view(n, 1, 1))  # the goal is below G
+    q = values.view(-1).index_select(0, index.view(-1)).view(n, c, N_ACTIONS).add_(1.0).clamp_(max=CAP)
+    return q.mul_(corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
 
 
 def interpolate_rows(rows: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
@@ -223,7 +231,7 @@ class ActionPolicy:
         g = values.shape[1]
         rows = self._rows.index_select(0, corners.index.reshape(-1)).view(n, c)
         q = values.view(-1, N_ACTIONS).index_select(0, (rows * g + goal.view(n, 1)).view(-1)).view(n, c, N_ACTIONS)
-        return (q * corners.weight.to(q.dtype).view(n, c, 1)).sum(1)
+        return q.mul_(corners.weight.to(q.dtype).view(n, c, 1)).sum(1)  # q: a fresh gather
 
 
 Policy = SuccessorPolicy | AirportsPolicy | ActionPolicy
@@ -323,13 +331,13 @@ class OptionLibrary:
     def read(self, kinds=TILE_KINDS, names: tuple[str, ...] | None = None) -> None:
         """Read (and check and decompress) now the tables of the option sets of ``kinds`` not read yet: all of them,
         or those ``names`` (``"v_true"``: the true costs alone); with both sets' successor values, their merged
-        successor rows too (``MergedTables.action_rows``: an index of the library's, not of a track)."""
+        successor rows too (``MergedTables.action_index``: an index of the library's, not of a track)."""
         if all(k in kinds for k in TILE_KINDS) and MergedTables.supports(self.sets):
             for name in ("succ", "v_true"):  # both sets' tables read into one buffer each (no copy later)
                 if names is None or name in names:
                     self.merged().part(name)
             if names is None or "succ" in names:  # and the successor rows of every node, which running options reads
-                self.merged().action_rows  # noqa: B018 - building it is the point
+                self.merged().action_index  # noqa: B018 - building it is the point
         for kind in kinds:
             for name, table in self.sets[kind].tables().items():
                 if names is None or name in names:
@@ -482,7 +490,7 @@ class MergedTables:
         self._locator = PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
         self.n_goals = straight.n_goals
         self._parts: dict[str, torch.Tensor] = {}
-        self._action_rows: torch.Tensor | None = None
+        self._action_index: torch.Tensor | None = None
         self._true_rows: torch.Tensor | None = None
 
     @staticmethod
@@ -512,16 +520,17 @@ class MergedTables:
         return self._parts[name]
 
     @property
-    def action_rows(self) -> torch.Tensor:
-        """``(M_S + M_L, 9)`` long: the successor row of every node and action (``_SuccessorTable``), merged."""
-        if self._action_rows is None:
+    def action_index(self) -> torch.Tensor:
+        """``(M_S + M_L, 9)``: the flat position of the successor row of every node and action in the merged
+        successor values (``_SuccessorTable``, ``flat_action_index``)."""
+        if self._action_index is None:
             straight, turn = self.sets["S"], self.sets["L"]
-            m = straight.grid.n_nodes
-            out = torch.empty(m + turn.grid.n_nodes, N_ACTIONS, dtype=torch.long)
-            successor_action_rows(straight.grid, straight.policy.succ, out[:m])
-            successor_action_rows(turn.grid, turn.policy.succ, out[m:], offset=straight.policy.succ.shape[0] + 1)
-            self._action_rows = out
-        return self._action_rows
+            m, r = straight.grid.n_nodes, straight.policy.succ.shape[0] + 1
+            rows = torch.empty(m + turn.grid.n_nodes, N_ACTIONS, dtype=torch.long)
+            successor_action_rows(straight.grid, straight.policy.succ, rows[:m])
+            successor_action_rows(turn.grid, turn.policy.succ, rows[m:], offset=r)
+            self._action_index = flat_action_index(rows, r + turn.policy.succ.shape[0] + 1, self.n_goals)
+        return self._action_index
 
     @property
     def true_rows(self) -> torch.Tensor:
@@ -540,10 +549,7 @@ class MergedTables:
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
         """``(N, 9)`` interpolated action costs of goals ``goal (N,)`` (``_SuccessorTable.costs``)."""
-        n, c = corners.index.shape
-        values = self.part("succ")
-        index = self.action_rows.index_select(0, corners.index.reshape(-1)).view(n, c, N_ACTIONS)
-        return successor_costs(values, index.mul_(values.shape[1]).add_(goal.view(n, 1, 1)), corners.weight)
+        return successor_costs(self.part("succ"), self.action_index, corners, goal)
 
     def true_costs(self, corners: Corners) -> torch.Tensor:
         """``(N, G)`` every option's true cost (``OptionSet.true_costs_all_goals``)."""

@@ -252,3 +252,17 @@ def test_successor_action_rows_match_every_nodes_successors():
         succ[~held] = grid.n_nodes
         assert torch.equal(successor_action_rows(grid, table), rows[succ])
         assert torch.equal(successor_action_rows(grid, table, offset=7), rows[succ] + 7)
+
+
+def test_flat_action_index_is_int32_only_where_every_position_fits():
+    """The executor gathers successor values at int32 positions where the table's every flat position fits in one
+    (half the bytes), and at int64 ones beyond: the same positions either way."""
+    from ta_torch.options import flat_action_index
+
+    rows = torch.tensor([[0, 3, 9], [9, 1, 2]])
+    small = flat_action_index(rows, 10, 100)
+    assert small.dtype == torch.int32 and torch.equal(small.long(), rows * 100)
+    limit = torch.iinfo(torch.int32).max
+    assert flat_action_index(rows, 10, limit // 10).dtype == torch.int32
+    large = flat_action_index(rows, 10, limit // 10 + 1)  # the last position would not fit
+    assert large.dtype == torch.long and torch.equal(large, rows * (limit // 10 + 1))
