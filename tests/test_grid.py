@@ -255,6 +255,11 @@ def test_planar_locator_matches_locate_bit_for_bit():
     want = locate(coords, low, spacing, sizes[shape], periodic, exact)
     got = PlanarLocator(low, spacing, sizes, periodic, exact)(coords, shape)
     assert torch.equal(got.index, want.index) and torch.equal(got.weight, want.weight)
+    planar = torch.tensor([[21, 21], [41, 41], [5, 9]])  # no exact dimension, three shapes
+    shape = torch.randint(0, 3, (n,), generator=gen)
+    want = locate(coords[:, :2], low[:2], spacing[:2], planar[shape], (False, False), (False, False))
+    got = PlanarLocator(low[:2], spacing[:2], planar, (False, False), (False, False))(coords[:, :2], shape)
+    assert torch.equal(got.index, want.index) and torch.equal(got.weight, want.weight)
     for bad_periodic, bad_exact, bad_sizes in (((True, False, True, False), exact, sizes),
                                               (periodic, (False, True, True, True), sizes),
                                               (periodic, exact, torch.tensor([[21, 21, 36, 5], [41, 41, 18, 5]]))):
