@@ -374,7 +374,7 @@ def _run_recording(executor: OptionExecutor, state: torch.Tensor, tile: torch.Te
             crossed = probe.finished.nonzero().flatten()
             if len(crossed):
                 illegal[idx[stopped[crossed]]] |= _outside_next(probe.state[crossed], turn)
-        out = sim.step(s, k, executor.act(s, k, goal.index_select(0, idx)))
+        out = executor.step(s, k, goal.index_select(0, idx))
         state[idx], tile[idx] = out.state, out.tile
         steps[idx] += 1
         finished[idx] = out.finished
