@@ -8,7 +8,9 @@ Measures, in one run and on one machine:
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
    ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
 4. Algorithm 1 (the paper's abstract learner, options running on the track) on m4: car-steps per second of the
-   whole learner beside the simulator's at the same number of cars (``--no-algorithm1`` skips it);
+   whole learner beside the simulator's at the same number of cars, with its batched step compiled
+   (``ta_torch.fused``) and on its torch path (``fused.disabled``), on the run's ``--threads``
+   (``--no-algorithm1`` skips it);
 5. environment steps per second of the Gymnasium racecar on m4 with 1,024 cars (``--envs``): the vector
    environment (``make_vec(..., vectorization_mode="vector_entry_point")``, one batched step) against
    ``gymnasium.vector.SyncVectorEnv`` over as many single environments (``vectorization_mode="sync"``).
@@ -191,18 +193,29 @@ def bench_algorithm1(n_cars: int, explore_steps: int, gen: torch.Generator, targ
     # once, with the completion updates, entry records and restarts of the learner (min_entries is never met and
     # the sweep runs no option)
     learner = AbstractQLearning(n_cars=n_cars, explore_cars=n_cars, explore_steps=explore_steps, min_entries=10**9,
-                                sweep_options=0, lap_steps=0, seed=0)
-    best, stats = 0.0, {}
-    for _ in range(repeats):
-        start = time.perf_counter()
-        stats = learner.learn(track, library).stats
-        best = max(best, stats["car_steps"] / (time.perf_counter() - start))
+                                sweep_options=0, lap_steps=0, seed=0, threads=None)  # the run's --threads
+    from ta_torch import fused
+
+    def rate(repeats=repeats) -> tuple[float, dict]:
+        best, stats = 0.0, {}
+        for _ in range(repeats):
+            start = time.perf_counter()
+            stats = learner.learn(track, library).stats
+            best = max(best, stats["car_steps"] / (time.perf_counter() - start))
+        return best, stats
+
+    fused.warm_up()
+    best, stats = rate()
+    with fused.disabled():  # the same learner on its torch path: the same tables, bit for bit (tests/test_fused.py)
+        torch_rate, _ = rate()
     state, tile = sample_cars(track, n_cars, gen)
     actions = torch.randint(0, 9, (8, n_cars), generator=gen)
     sim, cycle = TrackSim(track), iter(range(1 << 62))
     sim_rate = best_rate(lambda: sim.step(state, tile, actions[next(cycle) % 8]), n_cars, target_s, repeats)
     return {"track": "m4", "n": n_cars, "library": source, "car_steps": stats["car_steps"],
-            "algorithm1_car_steps_per_s": best, "sim_car_steps_per_s": sim_rate, "ratio": best / sim_rate}
+            "compiled": fused.available(), "threads": torch.get_num_threads(),
+            "algorithm1_car_steps_per_s": best, "algorithm1_torch_car_steps_per_s": torch_rate,
+            "sim_car_steps_per_s": sim_rate, "ratio": best / sim_rate, "compiled_over_torch": best / torch_rate}
 
 
 def bench_envs(n: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
@@ -382,11 +395,17 @@ def markdown(results: dict[str, Any]) -> str:
             f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]))
     if "algorithm1" in results:
         a1 = results["algorithm1"]
+        compiled = " (compiled step)" if a1["compiled"] else ""
         parts.append("\n".join([
-            f"| Algorithm 1 on m4, {a1['library']} library | N | car-steps/s |", "|---|---:|---:|",
-            f"| AbstractQLearning.learn, explore phase | {a1['n']:,} | {_fmt(a1['algorithm1_car_steps_per_s'])} |",
+            f"| Algorithm 1 on m4, {a1['library']} library, {a1['threads']} thread(s) | N | car-steps/s |",
+            "|---|---:|---:|",
+            f"| AbstractQLearning.learn, explore phase{compiled} | {a1['n']:,} | "
+            + f"{_fmt(a1['algorithm1_car_steps_per_s'])} |",
+            f"| the same on its torch path (fused.disabled) | {a1['n']:,} | "
+            + f"{_fmt(a1['algorithm1_torch_car_steps_per_s'])} |",
             f"| TrackSim.step alone | {a1['n']:,} | {_fmt(a1['sim_car_steps_per_s'])} |",
-            f"| Algorithm 1 / simulator | {a1['n']:,} | {_fmt(a1['ratio'], 'x')} |"]))
+            f"| Algorithm 1 / simulator | {a1['n']:,} | {_fmt(a1['ratio'], 'x')} |",
+            f"| compiled / torch path | {a1['n']:,} | {_fmt(a1['compiled_over_torch'], 'x')} |"]))
     if "envs" in results:
         envs = results["envs"]
         parts.append("\n".join([

@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
 import ta_torch.config  # noqa: F401 - registers the configs' resolver
-from ta_torch import progress
+from ta_torch import fused, progress
 from ta_torch.abstract.base import AbstractLearner
 from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint
@@ -236,6 +236,7 @@ def obtain_option_model(p: Plan, library, contexts=None):
 
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
+    warm_up_s = fused.warm_up()  # the compiled steps loaded before any stage that runs options is timed
     library, loaded = obtain_library(p, board, reuse, checkpoint)
     model, model_info = obtain_option_model(p, library)
     # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
@@ -258,7 +259,8 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
                     "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
                     "read": read_times, "stats": library.stats},
         **({"option_model": model_info} if model_info is not None else {}),
-        "drive_cpu_s": drive_times["cpu_s"], "controller": asdict(p.controller),
+        "drive_cpu_s": drive_times["cpu_s"], "fused": {"available": fused.available(), "warm_up_s": warm_up_s},
+        "controller": asdict(p.controller),
         "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
         "decisions": controller.decisions().to_json(),
     }

@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import torch
 
+from ta_torch import fused
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.grid import Corners, PlanarLocator, UniformGrid
@@ -144,11 +145,16 @@ def successor_costs(values: torch.Tensor, action_index: torch.Tensor, corners, g
 
 
 def interpolate_rows(rows: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-    """``(N, G)`` from each state's corner rows ``rows (N * C, G)`` and weights ``weight (N, C)``: one batched
-    ``(1, C) @ (C, G)`` product per state."""
+    """``(N, G)`` from each state's corner rows ``rows (N * C, G)`` and weights ``weight (N, C)``: the weighted rows
+    summed corner by corner in order, each product rounded, then each sum (no fused multiply-add: the same numbers
+    on every machine and in ``ta_torch.fused``; a batched matrix product chooses its kernel by size)."""
     n, c = weight.shape
     g = rows.shape[1]  # explicit: an empty batch has no size to infer
-    return torch.bmm(weight.to(rows.dtype).view(n, 1, c), rows.view(n, c, g)).view(n, g)
+    parts, w = rows.view(n, c, g), weight.to(rows.dtype)
+    out = parts[:, 0] * w[:, :1]
+    for k in range(1, c):  # a loop over corners
+        out += parts[:, k] * w[:, k:k + 1]
+    return out
 
 
 class SuccessorPolicy:
@@ -569,6 +575,7 @@ class OptionExecutor:
         both = bool(self.kind_of_tile.any()) and not bool(self.kind_of_tile.all())
         # a track of both tile types reads both sets' tables in one gather each (bit for bit the same numbers)
         self.merged = library.merged() if both and MergedTables.supports(library.sets) else None
+        self._fused = fused.FusedStep(self) if self.merged is not None and fused.available() else None
 
     def _by_kind(self, tile: torch.Tensor):
         """``(option set, index of its cars or None for all)`` for each tile type present."""
@@ -606,7 +613,9 @@ class OptionExecutor:
         look-ahead (``TrackSim.crash_ahead``) simulated only where it matters: each car acts as if speeding up
         straight on were safe, and the stopped cars that chose it and crashed choose again without it, from the
         same action costs, and step again (the look-ahead would have said exactly that; any other choice is the
-        same with or without it)."""
+        same with or without it). Fused into one compiled loop over cars where it can be (``ta_torch.fused``)."""
+        if self._fused is not None:
+            return self._fused(state, tile, goal)
         local = self.frames.to_local(state, tile)
         costs, mirror = self.action_costs(local, tile, goal), self.frames.mirror(tile)
         action = recode_action(greedy(costs, local[:, 3]), mirror)

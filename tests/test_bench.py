@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from ta_torch import bench
+from ta_torch import bench, fused
 from ta_torch.reference import RefTrack, inside
 from ta_torch.track import make_track
 
@@ -50,6 +50,7 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert interp["max_abs_diff"] < 1e-4  # both read the same grid
     a1 = results["algorithm1"]
     assert a1["n"] == 32 and a1["library"] == "random 1x1x1" and a1["car_steps"] == 32 * 4
+    assert a1["algorithm1_torch_car_steps_per_s"] > 0 and a1["compiled"] == fused.available()
     assert a1["algorithm1_car_steps_per_s"] > 0 and a1["ratio"] == a1["algorithm1_car_steps_per_s"] / a1[
         "sim_car_steps_per_s"]
     envs = results["envs"]
@@ -66,7 +67,9 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
     assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
-    assert "| AbstractQLearning.learn, explore phase | 32 |" in table
+    compiled = " (compiled step)" if a1["compiled"] else ""
+    assert f"| AbstractQLearning.learn, explore phase{compiled} | 32 |" in table
+    assert "| the same on its torch path (fused.disabled) | 32 |" in table
     assert "OptionExecutor.act on m4" in table
 
 

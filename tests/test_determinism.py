@@ -27,7 +27,7 @@ LEARNERS = {
     "value_iteration": ["low_level=value_iteration", "low_level.max_sweeps=60"],
 }
 # timings (and their ratio), where files went, and the files' sizes (their metadata record the timings)
-VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes", "drive_cpu_s", "car_steps_per_s"}
+VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes", "drive_cpu_s", "car_steps_per_s", "warm_up_s"}
 
 
 @pytest.fixture(autouse=True)

@@ -35,13 +35,14 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from ta_torch import fused
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.errors import check_rates
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.policy import AbstractPolicy
-from ta_torch.sim import start_states
+from ta_torch.sim import StepResult, start_states
 from ta_torch.track import Track
 
 
@@ -82,6 +83,11 @@ class EntryBuffers:
         """Keep entries ``(N, 4), (N,), (N,)`` and their true costs ``(N, G)`` in their (tile, cell)'s free slots.
         Cars entering one (tile, cell) in the same step take consecutive free slots by their rank (a stable sort);
         the ones beyond the last slot are dropped."""
+        if fused.available():
+            fused.record_entries(self.state.view(-1, 4).numpy(), self.costs.view(-1, self.n_goals).numpy(),
+                                 self.filled.view(-1).numpy(), state.contiguous().numpy(), tile.contiguous().numpy(),
+                                 cell.contiguous().numpy(), costs.contiguous().numpy(), self.n_cells, self.size)
+            return
         group = tile * self.n_cells + cell
         order = torch.argsort(group, stable=True)
         group = group.index_select(0, order)
@@ -114,6 +120,10 @@ class EntryBuffers:
         group = torch.div(flat, self.size, rounding_mode="floor")
         return (self.state.view(-1, 4).index_select(0, flat), torch.div(group, self.n_cells, rounding_mode="floor"),
                 torch.remainder(group, self.n_cells), self.costs.view(-1, self.n_goals).index_select(0, flat))
+
+    def in_use(self, low: int = 0) -> int:
+        """The slots in use in tiles ``>= low``."""
+        return int(self.filled[low:].sum())
 
     def front(self) -> int:
         """The last tile with a recorded entry."""
@@ -251,6 +261,9 @@ class _Run:
         self.start_costs = self.executor.true_costs(start, tile)  # (1, G): every restart at the start reads them
         self.buffers.record(*self.at_start(1))  # tile 0's one entry
         self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "batched_steps": 0}
+        # the batched step compiled (ta_torch.fused) where the executor's is: the same numbers, bit for bit
+        self.fused = (fused.AlgorithmOne(self.executor._fused, library.partition, self.completion, self.counts,
+                                         learner) if self.executor._fused is not None else None)
         self.t0 = time.perf_counter()
 
     # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,), true costs (m, G)) --
@@ -262,8 +275,13 @@ class _Run:
     def near_front(self, m: int):
         """At the start (``start_share``), else at a recorded entry of the ``explore_window`` tiles before the
         exploration front (the last tile reached), so that the front moves on at the speed of a car."""
-        fresh = self.at_start(m)
         low = max(0, self.buffers.front() - self.learner.explore_window + 1)
+        if self.fused is not None:  # the same draws, the same entries
+            draw = torch.randint(0, self.buffers.in_use(low), (m,), generator=self.gen)
+            at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
+            return self.fused.sample_entries(self.buffers, low, draw, at_start, start_states(self.track, 1)[0][0],
+                                             self.start_costs[0])
+        fresh = self.at_start(m)
         recorded = self.buffers.sample(m, self.gen, low)
         at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
         return (torch.where(at_start[:, None], fresh[0], recorded[0]),
@@ -283,12 +301,18 @@ class _Run:
     def _limit(self, costs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         """The step at which option ``goal`` is cut off: ``stuck_slack`` steps after its true cost, at most the limit."""
         lrn = self.learner
+        if self.fused is not None:
+            return self.fused.limits(costs, goal)
         expected = costs.gather(1, goal[:, None])[:, 0].clamp(max=lrn.option_step_limit)
         return (expected.ceil() + lrn.stuck_slack).clamp(max=lrn.option_step_limit).long()
 
     def _choose(self, scores: torch.Tensor, costs: torch.Tensor, epsilon: float) -> torch.Tensor:
         """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time (noise
         drawn for the exploring cars only)."""
+        if self.fused is not None:  # the same draws
+            explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
+            noise = torch.rand(len(explore), scores.shape[1], generator=self.gen) if len(explore) else scores[:0]
+            return self.fused.choose(scores, costs, explore, noise)
         goal = scores.min(1).indices  # argmin's first minimum, faster
         explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
         if len(explore):
@@ -308,6 +332,8 @@ class _Run:
         result, the cars entering their next tile (``going``), their cells there and their scores and costs."""
         lrn, (_, n_cells, n_goals) = self.learner, self.sizes
         ex = self.executor
+        if self.fused is not None:
+            return self._fused_step(cars)
         out = ex.step(cars.state, cars.tile, cars.goal)
         cars.option_age += 1
         cars.lap_age += 1
@@ -328,19 +354,31 @@ class _Run:
             entry = (cars.tile.index_select(0, ended) * n_cells + cars.cell.index_select(0, ended)) * n_goals
             entry = entry + cars.goal.index_select(0, ended)
             update_means_(self.completion.view(-1), self.counts, entry[informed], target[informed], lrn.alpha)
+        self._count(int(out.finished.sum()), int(failed.sum()), len(ended), len(cars.tile))
+        return out, failed, going, new_cell, scores, costs
+
+    def _fused_step(self, cars: _Cars):
+        """``_step`` compiled (``fused.AlgorithmOne``): the same results and table updates."""
+        state, tile, code = self.executor._fused.codes(cars.state, cars.tile, cars.goal)
+        failed, going, new_cell, scores, costs, counts = self.fused.after_step(cars, code, state, tile)
+        self._count(*counts, len(cars.tile))
+        return StepResult(state, tile, code == 2, code == 3, code == 1), failed, going, new_cell, scores, costs
+
+    def _count(self, finished: int, failed: int, ended: int, cars: int) -> None:
         st = self.stats
-        st["finishes"] += int(out.finished.sum())
-        st["failed_options"] += int(failed.sum())
-        st["options"] += len(ended)
-        st["car_steps"] += len(cars.tile)
+        st["finishes"] += finished
+        st["failed_options"] += failed
+        st["options"] += ended
+        st["car_steps"] += cars
         st["batched_steps"] += 1
         if st["batched_steps"] % 100 == 0:
             self.log("finishes", st["finishes"], st["batched_steps"])
             self.log("car_steps_per_s", st["car_steps"] / (time.perf_counter() - self.t0), st["batched_steps"])
-        return out, failed, going, new_cell, scores, costs
 
     def drive(self, cars: _Cars, epsilon: float, restart, record: bool = False) -> _Cars:
         """One step of cars that go on from option to option; those that finish or fail restart (``restart(m)``)."""
+        if self.fused is not None:
+            return self._fused_drive(cars, epsilon, restart, record)
         out, failed, going, new_cell, scores, costs = self._step(cars)
         cars.state, cars.tile = out.state, out.tile.clone()
         if len(going):
@@ -356,6 +394,21 @@ class _Run:
             cars.state = cars.state.clone()
             for name in fresh.__dataclass_fields__:
                 getattr(cars, name)[again] = getattr(fresh, name)
+        return cars
+
+    def _fused_drive(self, cars: _Cars, epsilon: float, restart, record: bool) -> _Cars:
+        """``drive`` with its step, choices and assignments compiled: the same draws in the same order."""
+        out, failed, going, new_cell, scores, costs = self._fused_step(cars)
+        cars.state, cars.tile = out.state, out.tile  # fresh tensors of the step, written in place below
+        if len(going):
+            if record:
+                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell,
+                                    costs)
+            goal = self._choose(scores, costs, epsilon)
+            self.fused.assign_going(cars, going, new_cell, goal, self._limit(costs, goal))
+        again = (out.finished | failed).nonzero().flatten()
+        if len(again):
+            self.fused.assign_restart(cars, again, self.restart(*restart(len(again)), epsilon))
         return cars
 
     def landing_values(self, k: int) -> torch.Tensor:
