@@ -341,20 +341,27 @@ def first_min(row):
 
 
 @_njit(parallel=True)
-def choose_options(scores, costs, explore, noise, step_limit, goal):
-    """``abstract.qlearning._Run._choose``: the first least score of each car, and for the exploring cars
-    ``explore (E,)`` the first least noise ``(E, G)`` over the options that can finish in time."""
+def choose_options(scores, costs, explore, pick, step_limit, goal):
+    """``abstract.qlearning._Run._choose``: the first least score of each car; an exploring car (``explore (E,)``)
+    takes the ``floor(pick n)``-th of the ``n`` options that can finish in time (option 0 where there is none)."""
     m = scores.shape[0]
     for chunk in prange((m + 63) // 64):
         for j in range(chunk * 64, min(m, chunk * 64 + 64)):
             goal[j] = first_min(scores[j])
-    for e in prange(explore.shape[0]):  # distinct cars
+    for e in range(explore.shape[0]):  # distinct cars
         j = explore[e]
-        row = noise[e]
-        for g in range(row.shape[0]):
-            if costs[j, g] >= step_limit:
-                row[g] = np.float32(2.0)
-        goal[j] = first_min(row)
+        allowed = 0
+        for g in range(costs.shape[1]):
+            if costs[j, g] < step_limit:
+                allowed += 1
+        rank = int(np.floor(np.float64(pick[e]) * allowed))
+        goal[j] = 0
+        for g in range(costs.shape[1]):
+            if costs[j, g] < step_limit:
+                if rank == 0:
+                    goal[j] = g
+                    break
+                rank -= 1
 
 
 @_njit
@@ -434,7 +441,7 @@ def warm_up() -> float:
                       f4(0.1), z(1, dtype=f4), z(1, dtype=f4), z(0, dtype=i8), z(0, dtype=np.bool_))
     record_entries(z(1, 4), z(1, 1, dtype=f4), z(1, dtype=i8), z(0, 4), z(0, dtype=i8), z(0, dtype=i8),
                    z(0, 1, dtype=f4), 1, 1)
-    choose_options(z(0, 1, dtype=f4), z(0, 1, dtype=f4), z(0, dtype=i8), z(0, 1, dtype=f4), f4(1.0), z(0, dtype=i8))
+    choose_options(z(0, 1, dtype=f4), z(0, 1, dtype=f4), z(0, dtype=i8), z(0, dtype=f4), f4(1.0), z(0, dtype=i8))
     option_limits(z(0, 1, dtype=f4), z(0, dtype=i8), f4(1.0), f4(1.0), z(0, dtype=i8))
     sample_entries(z(1, dtype=i8), z(1, 4), z(1, 1, dtype=f4), 0, z(0, dtype=i8), z(0, dtype=np.bool_), z(4),
                    z(1, dtype=f4), 1, 1, z(0, 4), z(0, dtype=i8), z(0, dtype=i8), z(0, 1, dtype=f4))
@@ -551,11 +558,11 @@ class AlgorithmOne:
             np.empty(len(code), dtype=np.int64), failed.numpy())
         return failed, going, new_cell, scores, costs, counts
 
-    def choose(self, scores: torch.Tensor, costs: torch.Tensor, explore: torch.Tensor, noise: torch.Tensor
+    def choose(self, scores: torch.Tensor, costs: torch.Tensor, explore: torch.Tensor, pick: torch.Tensor
                ) -> torch.Tensor:
         set_threads()
         goal = torch.empty(len(scores), dtype=torch.long)
-        choose_options(scores.contiguous().numpy(), costs.contiguous().numpy(), explore.numpy(), noise.numpy(),
+        choose_options(scores.contiguous().numpy(), costs.contiguous().numpy(), explore.numpy(), pick.numpy(),
                        self.step_limit, goal.numpy())
         return goal
 

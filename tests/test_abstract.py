@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from libraries import random_library, small_library
 from reference_sim import replay_trajectory
@@ -81,19 +82,32 @@ def test_entry_buffers_keep_each_entrys_true_costs_beside_its_state():
     assert torch.equal(costs, state[:, :1].float() * torch.arange(1, 6))
 
 
-def test_epsilon_greedy_options_explore_only_options_that_finish_in_time():
-    """``_choose``: greedy where no car explores; exploring cars (noise drawn for them alone) pick options that can
-    finish within the option step limit, uniformly: every such option comes up."""
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "torch"])
+def test_epsilon_greedy_options_explore_only_options_that_finish_in_time(compiled):
+    """``_choose``: greedy where no car explores; exploring cars (one draw each) pick options that can
+    finish within the option step limit, uniformly: every such option comes up, about equally often; a car with no
+    such option takes option 0. Both paths (``ta_torch.fused`` and torch) choose the same options."""
+    from ta_torch import fused
     from ta_torch.abstract import qlearning
 
-    run = qlearning._Run(AbstractQLearning(seed=0), make_track("SSLS"), random_library(Partition(3, 1, 1)),
-                         qlearning.no_log)
+    def make_run():
+        return qlearning._Run(AbstractQLearning(seed=0), make_track("SSLS"), random_library(Partition(3, 1, 1)),
+                              qlearning.no_log)
+
+    if compiled:
+        run = make_run()
+    else:
+        with fused.disabled():
+            run = make_run()
+    assert (run.fused is not None) == (compiled and fused.available())
     gen = torch.Generator().manual_seed(1)
     scores = torch.rand(4000, 3, generator=gen)
     costs = torch.rand(4000, 3, generator=gen) * 10
     costs[:, 1] = 1000.0  # option 1 never finishes in time
+    costs[:10] = 1000.0  # nor any option of the first ten cars
     assert torch.equal(run._choose(scores, costs, 0.0), scores.argmin(1))
     picked = run._choose(scores, costs, 1.0)
-    assert set(picked.tolist()) == {0, 2}
+    assert set(picked[10:].tolist()) == {0, 2} and picked[:10].eq(0).all()
+    assert 0.45 < float((picked[10:] == 2).float().mean()) < 0.55
     half = run._choose(scores, costs, 0.5)
     assert 0.3 < float((half != scores.argmin(1)).float().mean()) < 0.45  # half explore; a third of those pick greedy

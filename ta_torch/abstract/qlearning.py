@@ -307,18 +307,19 @@ class _Run:
         return (expected.ceil() + lrn.stuck_slack).clamp(max=lrn.option_step_limit).long()
 
     def _choose(self, scores: torch.Tensor, costs: torch.Tensor, epsilon: float) -> torch.Tensor:
-        """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time (noise
-        drawn for the exploring cars only)."""
-        if self.fused is not None:  # the same draws
-            explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
-            noise = torch.rand(len(explore), scores.shape[1], generator=self.gen) if len(explore) else scores[:0]
-            return self.fused.choose(scores, costs, explore, noise)
-        goal = scores.min(1).indices  # argmin's first minimum, faster
+        """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time: an
+        exploring car draws one uniform ``u`` and takes the ``floor(u n)``-th of its ``n`` such options (option 0
+        where there is none)."""
         explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
+        pick = torch.rand(len(explore), generator=self.gen)
+        if self.fused is not None:
+            return self.fused.choose(scores, costs, explore, pick)
+        goal = scores.min(1).indices  # argmin's first minimum, faster
         if len(explore):
-            late = costs.index_select(0, explore) >= self.learner.option_step_limit
-            noise = torch.rand(late.shape, generator=self.gen).masked_fill_(late, 2.0)
-            goal.index_copy_(0, explore, noise.min(1).indices)  # distinct cars
+            allowed = costs.index_select(0, explore) < self.learner.option_step_limit
+            rank = (pick.double() * allowed.sum(1)).floor().long()  # float64: below n for every u < 1
+            nth = allowed & (allowed.cumsum(1) - 1 == rank[:, None])
+            goal.index_copy_(0, explore, nth.to(torch.uint8).argmax(1))  # distinct cars; none allowed: option 0
         return goal
 
     def restart(self, state, tile, cell, costs, epsilon: float) -> _Cars:
