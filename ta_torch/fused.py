@@ -492,9 +492,16 @@ class FusedStep:
         self.locator = (locator.low.numpy(), locator.spacing.numpy(), locator._columns.numpy(), exact,
                         merged.node_offset.numpy())
         self._merged = merged
-        self._index = merged.action_index.numpy()
-        self._values = merged.part("succ").view(-1).numpy()
+        # the options' own tables are read on the first step: a stage that reads true costs only (the DP on its
+        # stored option model) never holds them
+        self._tables: tuple[np.ndarray, np.ndarray] | None = None
         self._cap = np.float32(CAP)
+
+    def _successors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The merged successor positions ``(M_S + M_L, 9)`` and values (flat), placed on first use."""
+        if self._tables is None:
+            self._tables = self._merged.action_index.numpy(), self._merged.part("succ").view(-1).numpy()
+        return self._tables
 
     def true_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """``(M_S + M_L,)`` rows of every node in the merged true costs ``(R, G)`` (read on first use)."""
@@ -510,7 +517,7 @@ class FusedStep:
         out_tile = torch.empty(n, dtype=torch.long)
         code = torch.empty(n, dtype=torch.int8)
         executor_step(state.contiguous().numpy(), tile.contiguous().numpy(), goal.contiguous().numpy(),
-                      self.poses, self._sim, self.turn, *self.locator, self._index, self._values, self._cap,
+                      self.poses, self._sim, self.turn, *self.locator, *self._successors(), self._cap,
                       self.n_tiles, out_state.numpy(), out_tile.numpy(), code.numpy())
         return out_state, out_tile, code
 

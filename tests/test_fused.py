@@ -117,3 +117,14 @@ def test_the_compiled_loops_leave_torchs_thread_count_alone():
             "print(torch.get_num_threads())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "1"
+
+
+def test_the_compiled_step_places_the_options_tables_only_when_it_steps():
+    """A stage that reads true costs only (the DP on its stored option model) must not hold the options' own
+    tables: the executor's compiled step places them on its first step, not when it is made."""
+    library = random_library(Partition(2, 2, 1))
+    executor = OptionExecutor(library, TrackFrames(TRACKS[0]))
+    assert executor._fused is not None and "succ" not in executor.merged._parts
+    state, tile = sample_cars(TRACKS[0], 10, torch.Generator().manual_seed(5))
+    executor.step(state, tile, torch.zeros(10, dtype=torch.long))
+    assert "succ" in executor.merged._parts
