@@ -236,8 +236,10 @@ def obtain_option_model(p: Plan, library, contexts=None):
 
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
-    warm_up_s = fused.warm_up()  # the compiled steps loaded before any stage that runs options is timed
     library, loaded = obtain_library(p, board, reuse, checkpoint)
+    # the compiled steps loaded (compiled, the first time on a machine) before the option model and the abstract
+    # stage are timed, and after the library, so that compiling does not add to the memory of learning it
+    warm_up_s = fused.warm_up()
     model, model_info = obtain_option_model(p, library)
     # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
     # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards,
