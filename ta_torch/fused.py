@@ -34,7 +34,7 @@ import torch
 from ta_torch.domain import KEEPS_SPEED_OR_SLOWS, SPEED_STEP, STRAIGHT_ON
 from ta_torch.learners.base import ACTION_PREFERENCE
 from ta_torch.sim import COS_TABLE, HEADING_STEP, MAX_SPEED, N_HEADINGS, N_SPEEDS, SIN_TABLE, StepResult
-from ta_torch.track import EPS, HALF_WIDTH, TURN_CENTRE_Y, TURN_R_IN, TURN_R_OUT
+from ta_torch.track import EPS, HALF_WIDTH, TURN_CENTRE_Y, TURN_R_IN, TURN_R_OUT, TileRows
 
 try:
     import numba
@@ -485,7 +485,7 @@ class FusedStep:
         locator = merged._locator
         self.n_tiles = executor.sim.n_tiles
         self.poses = executor.frames._poses.contiguous().numpy()
-        self._sim = torch.stack(tuple(executor.sim.table), dim=1).contiguous().numpy()
+        self._sim = TileRows(executor.sim.table).rows.numpy()  # (K + 1, 8): the simulator's tile constants
         self.turn = executor._turn_code.contiguous().numpy()
         exact = np.array([[float(p), n, s] for p, n, s in locator._exact], dtype=np.float64).reshape(-1, 3)
         # where a state lies on the merged grids: (low, spacing, columns, exact dimensions, node offsets)

@@ -378,8 +378,6 @@ class _Run:
 
     def drive(self, cars: _Cars, epsilon: float, restart, record: bool = False) -> _Cars:
         """One step of cars that go on from option to option; those that finish or fail restart (``restart(m)``)."""
-        if self.fused is not None:
-            return self._fused_drive(cars, epsilon, restart, record)
         out, failed, going, new_cell, scores, costs = self._step(cars)
         cars.state, cars.tile = out.state, out.tile.clone()
         if len(going):
@@ -387,30 +385,29 @@ class _Run:
                 self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell,
                                     costs)
             goal = self._choose(scores, costs, epsilon)
-            cars.cell[going], cars.goal[going] = new_cell, goal
-            cars.limit[going], cars.option_age[going] = self._limit(costs, goal), 0
+            self._assign_going(cars, going, new_cell, goal, self._limit(costs, goal))
         again = (out.finished | failed).nonzero().flatten()
         if len(again):
-            fresh = self.restart(*restart(len(again)), epsilon)
-            cars.state = cars.state.clone()
-            for name in fresh.__dataclass_fields__:
-                getattr(cars, name)[again] = getattr(fresh, name)
+            self._assign_restart(cars, again, self.restart(*restart(len(again)), epsilon))
         return cars
 
-    def _fused_drive(self, cars: _Cars, epsilon: float, restart, record: bool) -> _Cars:
-        """``drive`` with its step, choices and assignments compiled: the same draws in the same order."""
-        out, failed, going, new_cell, scores, costs = self._fused_step(cars)
-        cars.state, cars.tile = out.state, out.tile  # fresh tensors of the step, written in place below
-        if len(going):
-            if record:
-                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell,
-                                    costs)
-            goal = self._choose(scores, costs, epsilon)
-            self.fused.assign_going(cars, going, new_cell, goal, self._limit(costs, goal))
-        again = (out.finished | failed).nonzero().flatten()
-        if len(again):
-            self.fused.assign_restart(cars, again, self.restart(*restart(len(again)), epsilon))
-        return cars
+    def _assign_going(self, cars: _Cars, going: torch.Tensor, new_cell: torch.Tensor, goal: torch.Tensor,
+                      limit: torch.Tensor) -> None:
+        """The cars entering their next tile (``going``, distinct) take their cells, options and limits there."""
+        if self.fused is not None:
+            self.fused.assign_going(cars, going, new_cell, goal, limit)
+            return
+        cars.cell[going], cars.goal[going] = new_cell, goal
+        cars.limit[going], cars.option_age[going] = limit, 0
+
+    def _assign_restart(self, cars: _Cars, again: torch.Tensor, fresh: _Cars) -> None:
+        """The cars that finished or failed (``again``, distinct) take the restarted cars ``fresh``."""
+        if self.fused is not None:
+            self.fused.assign_restart(cars, again, fresh)
+            return
+        cars.state = cars.state.clone()
+        for name in fresh.__dataclass_fields__:
+            getattr(cars, name)[again] = getattr(fresh, name)
 
     def landing_values(self, k: int) -> torch.Tensor:
         """``(n_cells,)``: the least learned value ``min_g' V_g'(s) + C(k, c, g')`` over tile ``k``'s recorded entries
