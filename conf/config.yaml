@@ -33,6 +33,8 @@ controller:              # how the HRL policy drives its lap (policy.HRLControll
   expand: 8              # the best first options run a tile further
   slack: 10              # a simulated option is cut off this many steps after its true cost predicts
   centre_tie: 0.25       # steps: among options this close to the best, the one nearest the centre line and straight on
+  cruise_tie: 1.0        # steps: the same tie on a straight with cruise_ahead straights after it, top speed first
+  cruise_ahead: 2        # straights (or the finish) after a straight for cruise_tie to apply
 
 library:
   dir: outputs/libraries   # where learned option libraries are kept and reused

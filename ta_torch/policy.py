@@ -126,12 +126,17 @@ class ControllerSettings:
         slack: a simulated option is cut off this many steps after its true cost predicts.
         centre_tie: steps: among the options whose score is within this of the least, take the one whose goal cell
             is nearest the lane's centre and straight on (``centre_distance``); 0 takes the least score.
+        cruise_tie: steps: the same on a straight tile with ``cruise_ahead`` straights after it (or the finish), with
+            the top speed block first (``cruise_distance``); 0 uses ``centre_tie`` there too.
+        cruise_ahead: straight tiles (or the finish) that must follow a straight for ``cruise_tie`` to apply.
     """
 
     lookahead: int = 2
     expand: int = 8
     slack: int = 10
     centre_tie: float = 0.25
+    cruise_tie: float = 1.0
+    cruise_ahead: int = 2
 
     def __post_init__(self):
         if not isinstance(self.lookahead, int) or isinstance(self.lookahead, bool) or not 0 <= self.lookahead <= 3:
@@ -142,6 +147,11 @@ class ControllerSettings:
         if isinstance(self.centre_tie, bool) or not isinstance(self.centre_tie, (int, float)) or not (
                 0 <= self.centre_tie < float("inf")):
             raise ConfigError(f"controller.centre_tie must be a number of steps >= 0; got {self.centre_tie!r}")
+        if isinstance(self.cruise_tie, bool) or not isinstance(self.cruise_tie, (int, float)) or not (
+                0 <= self.cruise_tie < float("inf")):
+            raise ConfigError(f"controller.cruise_tie must be a number of steps >= 0; got {self.cruise_tie!r}")
+        if not isinstance(self.cruise_ahead, int) or isinstance(self.cruise_ahead, bool) or self.cruise_ahead < 0:
+            raise ConfigError(f"controller.cruise_ahead must be an integer >= 0 (tiles); got {self.cruise_ahead!r}")
 
 
 def centre_distance(partition) -> torch.Tensor:
@@ -151,13 +161,29 @@ def centre_distance(partition) -> torch.Tensor:
     return (b[:, 0] - (partition.n_u - 1) / 2).abs() + (b[:, 1] - (partition.n_h - 1) / 2).abs()
 
 
-def choose(scores: torch.Tensor, centre: torch.Tensor, tie: float) -> torch.Tensor:
+def cruise_distance(partition) -> torch.Tensor:
+    """``(G,)``: ``centre_distance``, with every goal cell below the top speed block ranked after all of the top's."""
+    b = partition.blocks(torch.arange(partition.n_cells))
+    slow = (b[:, 2] < partition.n_v - 1).float()
+    return centre_distance(partition) + slow * (partition.n_u + partition.n_h)
+
+
+def cruising(tiles: str, ahead: int) -> torch.Tensor:
+    """``(K,)`` bool: tile ``k`` is a straight followed by ``ahead`` more straights (past the last tile counts as
+    straight: the finish line is crossed straight on)."""
+    padded = tiles + "S" * ahead
+    return torch.tensor([all(t == "S" for t in padded[k:k + ahead + 1]) for k in range(len(tiles))])
+
+
+def choose(scores: torch.Tensor, centre: torch.Tensor, tie: float | torch.Tensor) -> torch.Tensor:
     """``(N,)``: the option of each row of ``scores (N, G)`` with the least score or, with ``tie > 0``, the one
-    nearest the centre (``centre (G,)``) among those within ``tie`` of the least, the least score among equals."""
-    if tie <= 0:
+    nearest the centre (``centre``, ``(G,)`` or per row ``(N, G)``) among those within ``tie`` (a number or ``(N,)``)
+    of the least, the least score among equals."""
+    if not torch.is_tensor(tie) and tie <= 0:
         return scores.argmin(1)
+    tie = torch.as_tensor(tie, dtype=scores.dtype).reshape(-1, 1)
     near = scores <= scores.amin(1, keepdim=True) + tie
-    distance = centre[None, :].expand_as(scores).masked_fill(~near, float("inf"))
+    distance = centre.expand_as(scores).masked_fill(~near, float("inf"))
     return scores.masked_fill(distance > distance.amin(1, keepdim=True), float("inf")).argmin(1)
 
 
@@ -168,7 +194,11 @@ class HRLController:
     1 or more tiles it picks the least ``lookahead_scores``: each option run on the track from where the car is,
     the learned values beyond. With ``settings.centre_tie`` it takes, among the options that close to the least,
     the one nearest the lane's centre and straight on (``choose``): near-ties among lateral goal cells otherwise go
-    to the first cell in cell order, and the car weaves down the straights.
+    to the first cell in cell order, and the car weaves down the straights. On a straight with ``cruise_ahead``
+    more straights (or the finish) after it, ``settings.cruise_tie`` takes over: among the options within that many
+    steps of the least, the top speed block first, then the centre (``cruise_distance``). There a car that keeps top
+    speed straight on covers the tile in the fewest steps the physics allows, and the scores (step counts
+    interpolated between nodes, completion means over a cell) cannot tell options apart by less than a step.
 
     An option still running after ``option_step_limit`` steps in its tile is cut off as failed (SPEC 4): the car
     then picks again from where it is, among the options of that tile that have not failed it yet.
@@ -178,13 +208,17 @@ class HRLController:
     """
 
     def __init__(self, policy: AbstractPolicy, option_step_limit: int,
-                 settings: ControllerSettings = ControllerSettings(lookahead=0, centre_tie=0.0),
+                 settings: ControllerSettings = ControllerSettings(lookahead=0, centre_tie=0.0, cruise_tie=0.0),
                  failure_cost: float = 1000.0):
         self.policy = policy
         self.executor = policy.executor
         self.option_step_limit = option_step_limit
         self.settings, self.failure_cost = settings, failure_cost
-        self.centre = centre_distance(policy.executor.library.partition)
+        partition = policy.executor.library.partition
+        self.centre = centre_distance(partition)
+        if settings.cruise_tie > 0:
+            self.cruise = cruising(policy.executor.frames.track.tiles, settings.cruise_ahead)
+            self.cruise_centre = cruise_distance(partition)
 
     def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None:
         self.tile = torch.full_like(tile, -1)
@@ -217,7 +251,12 @@ class HRLController:
                 scores = scores.index_copy(0, idx, lookahead_scores(
                     self.policy, state.index_select(0, idx), tile.index_select(0, idx), st.lookahead, st.expand,
                     st.slack, self.option_step_limit, self.failure_cost))
-            chosen = choose(scores.masked_fill(self.failed, float("inf")), self.centre, self.settings.centre_tie)
+            centre, tie = self.centre, self.settings.centre_tie
+            if self.settings.cruise_tie > 0:
+                here = self.cruise.index_select(0, tile)[:, None]
+                centre = torch.where(here, self.cruise_centre, self.centre)
+                tie = torch.where(here[:, 0], self.settings.cruise_tie, tie)
+            chosen = choose(scores.masked_fill(self.failed, float("inf")), centre, tie)
             self.goal = torch.where(decide, chosen, self.goal)
             self.age = torch.where(decide, 0, self.age)
             self.goals.append(int(self.goal[0]))

@@ -4,7 +4,7 @@ A lap's *turning ratio* is its total absolute heading change over the least a la
 for every turn tile: 1.0 is a lap that turns only where the track does, and every degree of weaving down a straight
 adds to it. Read from the exported trajectories (``trajectories/*.json``, SPEC section 6), so it measures any
 policy's laps, flat or hierarchical, of any run. The command prints, per policy (and per value of an override
-``KEY`` of the job directories' names, e.g. ``controller.centre_tie``), the mean turning ratio and steps of the
+``KEY`` of the job directories' names, e.g. ``controller.centre_tie``, or of several, comma-separated), the mean turning ratio and steps of the
 finished laps. With ``--lost-steps`` it prints instead, for every run that exported both a flat and an HRL lap,
 where the HRL lap spends its extra steps (``lost_steps``).
 """
@@ -54,16 +54,18 @@ def lost_steps(hrl: dict, flat: dict) -> dict[str, int]:
 
 
 def summarise(root: Path, by: str | None = None) -> dict[tuple[str, str], dict[str, float]]:
-    """``{(policy, value of by): {"laps", "turning", "steps"}}`` over the finished laps under ``root``."""
+    """``{(policy, value of by): {"laps", "turning", "steps"}}`` over the finished laps under ``root``; ``by`` may name
+    several keys, comma-separated, whose values are then joined by ``" / "``."""
     groups: dict[tuple[str, str], list[tuple[float, int]]] = defaultdict(list)
     for path in sorted(root.rglob("trajectories/*.json")):
         trajectory = json.loads(path.read_text())
         if not trajectory.get("finished"):
             continue
-        value = ""
-        if by:
-            found = re.search(rf"(?:^|,|_){re.escape(by)}=([^,]+)", path.parent.parent.name)
-            value = found.group(1) if found else "?"
+        values = []
+        for key in by.split(",") if by else ():
+            found = re.search(rf"(?:^|,|_){re.escape(key)}=([^,]+)", path.parent.parent.name)
+            values.append(found.group(1) if found else "?")
+        value = " / ".join(values)
         groups[(trajectory.get("policy", path.stem), value)].append((turning_ratio(trajectory), trajectory["steps"]))
     return {key: {"laps": len(rows), "turning": sum(r[0] for r in rows) / len(rows),
                   "steps": sum(r[1] for r in rows) / len(rows)} for key, rows in sorted(groups.items())}
@@ -72,7 +74,7 @@ def summarise(root: Path, by: str | None = None) -> dict[tuple[str, str], dict[s
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m ta_torch.turning", description=__doc__.splitlines()[0])
     parser.add_argument("root", type=Path, help="a run or sweep directory (its trajectories/*.json are read)")
-    parser.add_argument("--by", default=None, help="group by this override of the job directories' names")
+    parser.add_argument("--by", default=None, help="group by this override of the job directories' names (several: comma-separated)")
     parser.add_argument("--lost-steps", action="store_true",
                         help="per run with a flat and an HRL lap: the HRL lap's extra steps by kind of tile")
     args = parser.parse_args(argv)

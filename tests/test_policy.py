@@ -119,7 +119,11 @@ def test_controller_settings_are_validated():
                        ({"expand": 0}, "controller.expand must be a positive integer"),
                        ({"slack": -1}, "controller.slack must be an integer >= 0"),
                        ({"centre_tie": -0.5}, "controller.centre_tie must be a number of steps >= 0"),
-                       ({"centre_tie": "x"}, "controller.centre_tie must be a number of steps >= 0")):
+                       ({"centre_tie": "x"}, "controller.centre_tie must be a number of steps >= 0"),
+                       ({"cruise_tie": -1}, "controller.cruise_tie must be a number of steps >= 0"),
+                       ({"cruise_tie": True}, "controller.cruise_tie must be a number of steps >= 0"),
+                       ({"cruise_ahead": -1}, "controller.cruise_ahead must be an integer >= 0"),
+                       ({"cruise_ahead": 1.5}, "controller.cruise_ahead must be an integer >= 0")):
         with pytest.raises(ConfigError, match=match):
             ControllerSettings(**bad)
 
@@ -141,3 +145,48 @@ def test_centre_tie_takes_the_option_nearest_the_centre_among_near_ties():
     # row 0: the centre (10.4) is within 0.5; row 1: it is not, and of the one-block cells 7 (10.1) beats 1 (10.2);
     # row 2: cell 7 is out (inf), so cell 1
     assert choose(scores, centre, 0.5).tolist() == [4, 7, 1]
+
+
+def test_cruising_tiles_are_straights_with_straights_or_the_finish_ahead():
+    from ta_torch.policy import cruising
+
+    assert cruising("SSLSSRSS", 1).tolist() == [True, False, False, True, False, False, True, True]
+    assert cruising("SSLSSRSS", 2).tolist() == [False, False, False, False, False, False, True, True]
+    assert cruising("SSLSSRSS", 0).tolist() == [t == "S" for t in "SSLSSRSS"]
+    assert cruising("SSSL", 1).tolist() == [True, True, False, False]
+
+
+def test_cruise_tie_ranks_the_top_speed_block_first_then_the_centre():
+    """On a cruising tile the tie prefers top speed over any centre cell below it; per-row ties and preferences."""
+    from ta_torch.partition import Partition
+    from ta_torch.policy import centre_distance, choose, cruise_distance
+
+    part = Partition(3, 1, 2)  # cells (bu, bv): 0 = (0, 0), 1 = (0, 1) ... 2 = (1, 0) the slow centre, 3 = (1, 1)
+    cruise = cruise_distance(part)
+    assert cruise.tolist() == [5, 1, 4, 0, 5, 1]
+    scores = torch.tensor([[10.0, 10.3, 9.9, 10.6, 10.1, 10.2]] * 3)
+    centre = torch.stack([centre_distance(part), cruise, cruise])
+    # row 0: centre tie 0.25, centre cells 2 (9.9) and 3 (10.6, out): 2; row 1: cruise tie 0.5, top-speed cells
+    # within 0.5 of 9.9: 1 (10.3) and 5 (10.2) at one block, 3 (10.6) is out: the lesser score, 5; row 2: cruise
+    # tie 1: the top-speed centre, 3
+    assert choose(scores, centre, torch.tensor([0.25, 0.5, 1.0])).tolist() == [2, 5, 3]
+
+
+def test_cruise_tie_applies_on_the_cruising_tiles_only():
+    """With a cruise tie wider than any score gap, every decision on a straight with a straight ahead takes the
+    centre cell (3 x 1 x 1 goal sets: one speed block); the lap finishes and replays under the reference simulator."""
+    from ta_torch.policy import ControllerSettings, cruising
+    from ta_torch.reference import replay_trajectory
+
+    library = small_library()
+    track = make_track("SSSSSSLSSS")
+    learner = AbstractDP(seed=0)
+    policy = learner.learn(track, library).policy
+    settings = ControllerSettings(lookahead=1, centre_tie=0.0, cruise_tie=1e6)
+    controller = HRLController(policy, learner.option_step_limit, settings)
+    lap = drive(track, controller, "hrl", 400)
+    assert lap.finished and replay_trajectory(lap.to_json()) is None
+    d = controller.decisions()
+    on = cruising(track.tiles, 1).index_select(0, d.tile)
+    assert bool(on.any()) and bool((~on).any())
+    assert d.option[on].tolist() == [1] * int(on.sum())

@@ -38,6 +38,8 @@ def test_turning_command_groups_finished_laps_by_an_override(tmp_path, capsys):
     assert set(out) == {("hrl", "0"), ("hrl", "0.25")}
     assert out[("hrl", "0")]["turning"] == pytest.approx(130 / 90) and out[("hrl", "0.25")]["turning"] == 1.0
     assert "| hrl | 0.25 | 1 | 1.000 |" in capsys.readouterr().out
+    two = main([str(tmp_path), "--by", "controller.centre_tie,track"])
+    assert set(two) == {("hrl", "0 / m1"), ("hrl", "0.25 / m1")}
 
 
 def test_lost_steps_are_counted_in_the_tile_where_they_are_taken(tmp_path, capsys):
