@@ -178,13 +178,14 @@ def cruising(tiles: str, ahead: int) -> torch.Tensor:
 def choose(scores: torch.Tensor, centre: torch.Tensor, tie: float | torch.Tensor) -> torch.Tensor:
     """``(N,)``: the option of each row of ``scores (N, G)`` with the least score or, with ``tie > 0``, the one
     nearest the centre (``centre``, ``(G,)`` or per row ``(N, G)``) among those within ``tie`` (a number or ``(N,)``)
-    of the least, the least score among equals."""
+    of the least, the least score among equals. A row whose tie is 0 takes the plain argmin (its first least)."""
     if not torch.is_tensor(tie) and tie <= 0:
         return scores.argmin(1)
     tie = torch.as_tensor(tie, dtype=scores.dtype).reshape(-1, 1)
     near = scores <= scores.amin(1, keepdim=True) + tie
     distance = centre.expand_as(scores).masked_fill(~near, float("inf"))
-    return scores.masked_fill(distance > distance.amin(1, keepdim=True), float("inf")).argmin(1)
+    chosen = scores.masked_fill(distance > distance.amin(1, keepdim=True), float("inf")).argmin(1)
+    return torch.where(tie[:, 0] > 0, chosen, scores.argmin(1))
 
 
 class HRLController:

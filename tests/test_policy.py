@@ -173,20 +173,45 @@ def test_cruise_tie_ranks_the_top_speed_block_first_then_the_centre():
 
 
 def test_cruise_tie_applies_on_the_cruising_tiles_only():
-    """With a cruise tie wider than any score gap, every decision on a straight with a straight ahead takes the
-    centre cell (3 x 1 x 1 goal sets: one speed block); the lap finishes and replays under the reference simulator."""
-    from ta_torch.policy import ControllerSettings, cruising
+    """Cars entering every tile of a course at once: on the tiles with ``cruise_ahead`` straights after them the
+    controller takes the centre cell whatever the score (a cruise tie wider than any gap), elsewhere the plain argmin
+    of the same lookahead scores; the two rules differ on both kinds of tile, so applying the tie everywhere, nowhere
+    or with the wrong ``cruise_ahead`` fails. The lap then finishes and replays under the reference simulator."""
+    from ta_torch.policy import ControllerSettings, choose, cruising, lookahead_scores
     from ta_torch.reference import replay_trajectory
 
-    library = small_library()
-    track = make_track("SSSSSSLSSS")
+    library = small_library()  # 3 x 1 x 1 goal sets: cell 1 is the centre, one speed block
+    track = make_track("SSSLSSSSLSSSS")
     learner = AbstractDP(seed=0)
     policy = learner.learn(track, library).policy
-    settings = ControllerSettings(lookahead=1, centre_tie=0.0, cruise_tie=1e6)
+    plain = ControllerSettings(lookahead=1, centre_tie=0.0, cruise_tie=0.0)
+    settings = ControllerSettings(lookahead=1, centre_tie=0.0, cruise_tie=1e6, cruise_ahead=2)
+    lap = drive(track, HRLController(policy, learner.option_step_limit, plain), "hrl", 400)
+    # one car at each tile's first state of that lap, all deciding in one batched act()
+    first = {}
+    for state in lap.to_json()["states"]:
+        first.setdefault(int(state[4]), state[:4])
+    tiles = torch.tensor(sorted(first))
+    states = torch.tensor([first[int(k)] for k in tiles], dtype=torch.float64)
     controller = HRLController(policy, learner.option_step_limit, settings)
-    lap = drive(track, controller, "hrl", 400)
+    controller.reset(states, tiles)
+    controller.act(states, tiles)
+    argmin = choose(lookahead_scores(policy, states, tiles, 1, settings.expand, settings.slack,
+                                     learner.option_step_limit, controller.failure_cost), controller.centre, 0.0)
+    on = cruising(track.tiles, 2).index_select(0, tiles)
+    assert controller.goal[on].tolist() == [1] * int(on.sum())
+    assert torch.equal(controller.goal[~on], argmin[~on])
+    # the check can tell the rules apart: the argmin leaves the centre on cruising tiles, on the others, and on the
+    # straights that only one straight follows (the tie applied with cruise_ahead=1 would take the centre there)
+    one_ahead = cruising(track.tiles, 1).index_select(0, tiles) & ~on
+    assert bool((argmin[on] != 1).any()) and bool((argmin[~on] != 1).any()) and bool((argmin[one_ahead] != 1).any())
+    lap = drive(track, HRLController(policy, learner.option_step_limit, settings), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
-    d = controller.decisions()
-    on = cruising(track.tiles, 1).index_select(0, d.tile)
-    assert bool(on.any()) and bool((~on).any())
-    assert d.option[on].tolist() == [1] * int(on.sum())
+
+
+def test_choose_with_a_zero_tie_per_row_is_the_plain_argmin():
+    from ta_torch.policy import choose
+
+    scores = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]])
+    centre = torch.tensor([1.0, 0.0, 1.0])
+    assert choose(scores, centre, torch.tensor([0.0, 0.5])).tolist() == [0, 1]
