@@ -142,16 +142,14 @@ class ControllerSettings:
         if not isinstance(self.lookahead, int) or isinstance(self.lookahead, bool) or not 0 <= self.lookahead <= 3:
             raise ConfigError(f"controller.lookahead must be 0, 1, 2 or 3 tiles; got {self.lookahead!r}")
         check_positive_int("controller.expand", self.expand)
-        if not isinstance(self.slack, int) or isinstance(self.slack, bool) or self.slack < 0:
-            raise ConfigError(f"controller.slack must be an integer >= 0 (steps); got {self.slack!r}")
-        if isinstance(self.centre_tie, bool) or not isinstance(self.centre_tie, (int, float)) or not (
-                0 <= self.centre_tie < float("inf")):
-            raise ConfigError(f"controller.centre_tie must be a number of steps >= 0; got {self.centre_tie!r}")
-        if isinstance(self.cruise_tie, bool) or not isinstance(self.cruise_tie, (int, float)) or not (
-                0 <= self.cruise_tie < float("inf")):
-            raise ConfigError(f"controller.cruise_tie must be a number of steps >= 0; got {self.cruise_tie!r}")
-        if not isinstance(self.cruise_ahead, int) or isinstance(self.cruise_ahead, bool) or self.cruise_ahead < 0:
-            raise ConfigError(f"controller.cruise_ahead must be an integer >= 0 (tiles); got {self.cruise_ahead!r}")
+        for key, unit in (("slack", "steps"), ("cruise_ahead", "tiles")):
+            value = getattr(self, key)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+                raise ConfigError(f"controller.{key} must be an integer >= 0 ({unit}); got {value!r}")
+        for key in ("centre_tie", "cruise_tie"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < float("inf"):
+                raise ConfigError(f"controller.{key} must be a number of steps >= 0; got {value!r}")
 
 
 def centre_distance(partition) -> torch.Tensor:
@@ -215,11 +213,12 @@ class HRLController:
         self.executor = policy.executor
         self.option_step_limit = option_step_limit
         self.settings, self.failure_cost = settings, failure_cost
-        partition = policy.executor.library.partition
-        self.centre = centre_distance(partition)
-        if settings.cruise_tie > 0:
-            self.cruise = cruising(policy.executor.frames.track.tiles, settings.cruise_ahead)
-            self.cruise_centre = cruise_distance(partition)
+        # per tile: the tie and the goal cells' order of preference within it (choose), the cruise tie's on the
+        # cruising tiles, the centre tie's elsewhere
+        partition, tiles = policy.executor.library.partition, policy.executor.frames.track.tiles
+        cruise = cruising(tiles, settings.cruise_ahead) & (settings.cruise_tie > 0)
+        self.tie = torch.where(cruise, float(settings.cruise_tie), float(settings.centre_tie))  # (K,)
+        self.preference = torch.where(cruise[:, None], cruise_distance(partition), centre_distance(partition))  # (K, G)
 
     def reset(self, state: torch.Tensor, tile: torch.Tensor) -> None:
         self.tile = torch.full_like(tile, -1)
@@ -252,12 +251,8 @@ class HRLController:
                 scores = scores.index_copy(0, idx, lookahead_scores(
                     self.policy, state.index_select(0, idx), tile.index_select(0, idx), st.lookahead, st.expand,
                     st.slack, self.option_step_limit, self.failure_cost))
-            centre, tie = self.centre, self.settings.centre_tie
-            if self.settings.cruise_tie > 0:
-                here = self.cruise.index_select(0, tile)[:, None]
-                centre = torch.where(here, self.cruise_centre, self.centre)
-                tie = torch.where(here[:, 0], self.settings.cruise_tie, tie)
-            chosen = choose(scores.masked_fill(self.failed, float("inf")), centre, tie)
+            chosen = choose(scores.masked_fill(self.failed, float("inf")), self.preference.index_select(0, tile),
+                            self.tie.index_select(0, tile))
             self.goal = torch.where(decide, chosen, self.goal)
             self.age = torch.where(decide, 0, self.age)
             self.goals.append(int(self.goal[0]))

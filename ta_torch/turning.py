@@ -4,8 +4,8 @@ A lap's *turning ratio* is its total absolute heading change over the least a la
 for every turn tile: 1.0 is a lap that turns only where the track does, and every degree of weaving down a straight
 adds to it. Read from the exported trajectories (``trajectories/*.json``, SPEC section 6), so it measures any
 policy's laps, flat or hierarchical, of any run. The command prints, per policy (and per value of an override
-``KEY`` of the job directories' names, e.g. ``controller.centre_tie``, or of several, comma-separated), the mean turning ratio and steps of the
-finished laps. With ``--lost-steps`` it prints instead, for every run that exported both a flat and an HRL lap,
+``KEY`` of the job directories' names, e.g. ``controller.centre_tie``, or of several, comma-separated), the mean
+turning ratio and steps of the finished laps. With ``--lost-steps`` it prints instead, for every run that exported both a flat and an HRL lap,
 where the HRL lap spends its extra steps (``lost_steps``).
 """
 
@@ -74,7 +74,8 @@ def summarise(root: Path, by: str | None = None) -> dict[tuple[str, str], dict[s
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m ta_torch.turning", description=__doc__.splitlines()[0])
     parser.add_argument("root", type=Path, help="a run or sweep directory (its trajectories/*.json are read)")
-    parser.add_argument("--by", default=None, help="group by this override of the job directories' names (several: comma-separated)")
+    parser.add_argument("--by", default=None,
+                        help="group by this override of the job directories' names (several: comma-separated)")
     parser.add_argument("--lost-steps", action="store_true",
                         help="per run with a flat and an HRL lap: the HRL lap's extra steps by kind of tile")
     args = parser.parse_args(argv)

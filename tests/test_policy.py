@@ -177,7 +177,7 @@ def test_cruise_tie_applies_on_the_cruising_tiles_only():
     controller takes the centre cell whatever the score (a cruise tie wider than any gap), elsewhere the plain argmin
     of the same lookahead scores; the two rules differ on both kinds of tile, so applying the tie everywhere, nowhere
     or with the wrong ``cruise_ahead`` fails. The lap then finishes and replays under the reference simulator."""
-    from ta_torch.policy import ControllerSettings, choose, cruising, lookahead_scores
+    from ta_torch.policy import ControllerSettings, cruising, lookahead_scores
     from ta_torch.reference import replay_trajectory
 
     library = small_library()  # 3 x 1 x 1 goal sets: cell 1 is the centre, one speed block
@@ -196,8 +196,8 @@ def test_cruise_tie_applies_on_the_cruising_tiles_only():
     controller = HRLController(policy, learner.option_step_limit, settings)
     controller.reset(states, tiles)
     controller.act(states, tiles)
-    argmin = choose(lookahead_scores(policy, states, tiles, 1, settings.expand, settings.slack,
-                                     learner.option_step_limit, controller.failure_cost), controller.centre, 0.0)
+    argmin = lookahead_scores(policy, states, tiles, 1, settings.expand, settings.slack, learner.option_step_limit,
+                              controller.failure_cost).argmin(1)  # choose with no tie
     on = cruising(track.tiles, 2).index_select(0, tiles)
     assert controller.goal[on].tolist() == [1] * int(on.sum())
     assert torch.equal(controller.goal[~on], argmin[~on])
