@@ -152,7 +152,7 @@ class LibraryWarmup(Callback):
             job.stages.flat = False  # only the library is needed here
             p = exit_on_user_error(plan, job)
             with Board(None, heartbeat=True) as board:
-                library, loaded = exit_on_user_error(obtain_library, p, board, reuse=True)
+                library, _, loaded = exit_on_user_error(obtain_library, p, board, reuse=True)
             log.info("library warm-up: %s %s; %d jobs load it", "loaded" if loaded else "learned", path, len(ks))
             for (model_path, settings), model_ks in model_readers.items():
                 if model_path != path:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,21 +19,19 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
 import ta_torch.config  # noqa: F401 - registers the configs' resolver
-from ta_torch import fused, progress
+from ta_torch import fused, progress, stages
 from ta_torch.abstract.base import AbstractLearner
 from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint
-from ta_torch.domain import GridSpacing, TrackDomain
+from ta_torch.domain import GridSpacing
 from ta_torch.errors import ConfigError, UserError, check_positive_int
-from ta_torch.evaluate import FlatController, drive, regret, speedup
+from ta_torch.evaluate import regret, speedup
 from ta_torch.io import atomic_write_json
-from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
-from ta_torch.option_model import model_dir, obtain_model, track_contexts
-from ta_torch.options import learn_library, track_kinds
 from ta_torch.partition import Partition, PseudoReward
-from ta_torch.policy import ControllerSettings, HRLController
+from ta_torch.policy import ControllerSettings
 from ta_torch.sim import DYNAMICS_VERSION
+from ta_torch.stages import ObtainedLibrary, flat_lap, hrl_lap, learn_abstract, learn_flat
 from ta_torch.tb import Board
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
@@ -127,7 +124,7 @@ def _library_path(cfg: DictConfig, spacing: GridSpacing, partition: Partition, p
     """``library.path``, or the file in ``library.dir`` named by a hash of what defines the library."""
     if cfg.library.path:
         return Path(cfg.library.path)
-    return Path(cfg.library.dir) / library_name(defining_metadata(spacing, partition, pseudo, low_level.describe()))
+    return stages.library_path(cfg.library.dir, spacing, partition, pseudo, low_level)
 
 
 @dataclass(frozen=True)
@@ -155,19 +152,6 @@ def library_need(cfg: DictConfig) -> LibraryNeed | None:
     return LibraryNeed(_library_path(cfg, spacing, partition, pseudo, low_level), abstract.model_settings)
 
 
-def _timed(fn):
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    out = fn()
-    return out, {"cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
-
-
-def _check_finite(stage: str, *tensors: torch.Tensor) -> None:
-    for t in tensors:
-        if t is not None and not bool(torch.isfinite(t).all()):
-            raise FloatingPointError(f"stage {stage!r} produced NaN or infinite values; the run stops here "
-                                     "(lower the learning rate or check the grid and pseudo-reward settings)")
-
-
 def _checkpoint(cfg: DictConfig, name: str, key: dict) -> Checkpoint:
     """The checkpoint of a stage: a file named by a hash of what defines its result (see ``checkpoint.py``)."""
     if not OmegaConf.select(cfg, "checkpoint.enabled", default=False):
@@ -186,85 +170,47 @@ def _log_lap(board: Board, stage: str, lap) -> None:
 
 
 def run_flat(p: Plan, board: Board, out_dir: Path, checkpoint: Checkpoint | None = None) -> dict:
-    domain = TrackDomain(p.track, p.spacing)
-    result, times = _timed(lambda: p.low_level.learn(domain, log=board.scalar_fn("flat"), checkpoint=checkpoint))
-    _check_finite("flat", result.q)
-    lap = drive(p.track, FlatController(domain, result.q), "flat", p.max_steps)
+    flat = learn_flat(p.track, p.spacing, p.low_level, log=board.scalar_fn("flat"), checkpoint=checkpoint)
+    lap = flat_lap(flat, p.max_steps)
     lap.save(out_dir / "trajectories" / "flat.json")
     _log_lap(board, "flat", lap)
-    q_bytes = result.q.numel() * result.q.element_size()
+    q_bytes = flat.q.numel() * flat.q.element_size()
     log.info("flat: %s in %.1f s CPU (%d nodes, Q %.0f MiB)", lap.steps if lap.finished else "not finished",
-             times["cpu_s"], domain.n_nodes, q_bytes / 2**20)
-    return {"steps": lap.steps, "finished": lap.finished, **times, "learner": p.low_level.describe(),
-            "nodes": domain.n_nodes, "q_mib": q_bytes / 2**20, **result.stats}
+             flat.cpu_s, flat.domain.n_nodes, q_bytes / 2**20)
+    return {"steps": lap.steps, "finished": lap.finished, "cpu_s": flat.cpu_s, "wall_s": flat.wall_s,
+            "learner": flat.learner, "nodes": flat.domain.n_nodes, "q_mib": q_bytes / 2**20, **flat.stats}
 
 
-def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | None = None):
+def obtain_library(p: Plan, board: Board, reuse: bool, checkpoint: Checkpoint | None = None) -> ObtainedLibrary:
     """Load the run's option library if a matching one exists, else learn it and save it atomically."""
-    path = p.library_path
-    if reuse and path.exists():
-        lib = load_library(path, p.spacing, p.partition, p.pseudo, p.low_level.describe())
-        log.info("option library: loaded %s (learned in %.1f s CPU)", path, lib.stats.get("cpu_s", float("nan")))
-        return lib, True
-    workers = _workers()
-    lib = learn_library(p.spacing, p.partition, p.pseudo, p.low_level, log=board.scalar_fn("library"),
-                        checkpoint=checkpoint, workers=workers)
-    for kind, opts in lib.sets.items():
-        _check_finite(f"option library ({kind})", *(table.values for table in opts.tables().values()))
-    _, saved = _timed(lambda: save_library(lib, path, workers))
-    log.info("option library: learned in %.1f s CPU (%.1f s wall), saved to %s (%.1f MB) in %.1f s", lib.stats["cpu_s"],
-             lib.stats["wall_s"], path, path.stat().st_size / 1e6, saved["wall_s"])
-    return lib, False
-
-
-def _workers() -> int:
-    """How many independent jobs (the two tile types' option sets or outcome tables) run side by side: the run's
-    torch threads (config ``threads``), at most 2."""
-    return max(1, min(2, torch.get_num_threads()))
+    return stages.obtain_library(p.library_path, p.spacing, p.partition, p.pseudo, p.low_level, reuse,
+                                 log=board.scalar_fn("library"), checkpoint=checkpoint)
 
 
 def obtain_option_model(p: Plan, library, contexts=None):
-    """The stored option model the abstract learner reads (``option_model``), for the track's contexts or the
-    given ones: loaded from beside the library, or built and saved. ``(None, None)`` for a learner that reads
-    none (its ``model_settings`` is None)."""
-    settings = p.abstract.model_settings
-    if settings is None:
-        return None, None
-    contexts = track_contexts(p.track.tiles) if contexts is None else contexts
-    return obtain_model(model_dir(p.library_path, library, settings), library, settings, contexts, log.info,
-                        workers=_workers())
+    """The stored option model the abstract learner reads, for the track's contexts or the given ones: loaded from
+    beside the library, or built and saved. ``(None, None)`` for a learner that reads none."""
+    return stages.option_model(p.track, library, p.abstract, p.library_path, contexts)
 
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
-    library, loaded = obtain_library(p, board, reuse, checkpoint)
-    # the compiled steps loaded (compiled, the first time on a machine) before the option model and the abstract
-    # stage are timed, and after the library, so that compiling does not add to the memory of learning it
-    warm_up_s = fused.warm_up()
-    model, model_info = obtain_option_model(p, library)
-    # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
-    # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards,
-    # once the DP's outcome tables are freed: the two never need to be in memory at once)
-    runs_options = p.abstract.model_settings is None
-    _, read_times = _timed(lambda: library.read(track_kinds(p.track.tiles), None if runs_options else ("v_true",)))
-    result, times = _timed(lambda: p.abstract.learn(p.track, library, model=model, log=board.scalar_fn("abstract")))
-    model = None  # the outcome tables and their onward values are not needed for the lap: free them first
-    _check_finite("abstract", result.policy.completion)
-    controller = HRLController(result.policy, p.abstract.option_step_limit, p.controller, p.abstract.failure_cost)
-    lap, drive_times = _timed(lambda: drive(p.track, controller, "hrl", p.max_steps))
+    library, _, loaded = obtain_library(p, board, reuse, checkpoint)
+    run = learn_abstract(p.track, library, p.abstract, p.library_path, log=board.scalar_fn("abstract"))
+    lap = hrl_lap(run, p.controller, p.max_steps)
     lap.save(out_dir / "trajectories" / "hrl.json")
     _log_lap(board, "hrl", lap)
-    log.info("hrl: %s, abstract stage %.2f s CPU", lap.steps if lap.finished else "not finished", times["cpu_s"])
+    log.info("hrl: %s, abstract stage %.2f s CPU", lap.steps if lap.finished else "not finished", run.cpu_s)
     return {
-        "steps": lap.steps, "finished": lap.finished, **times,
-        "abstract": {**p.abstract.describe(), **result.stats},
+        "steps": lap.steps, "finished": lap.finished, "cpu_s": run.cpu_s, "wall_s": run.wall_s,
+        "abstract": {**p.abstract.describe(), **run.result.stats},
         "library": {"path": str(p.library_path), "loaded": loaded, "cpu_s": library.stats.get("cpu_s"),
                     "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
-                    "read": read_times, "stats": library.stats},
-        **({"option_model": model_info} if model_info is not None else {}),
-        "drive_cpu_s": drive_times["cpu_s"], "fused": {"available": fused.available(), "warm_up_s": warm_up_s},
+                    "read": run.read_s, "stats": library.stats},
+        **({"option_model": run.model_info} if run.model_info is not None else {}),
+        "drive_cpu_s": lap.cpu_s, "fused": {"available": fused.available(), "warm_up_s": run.warm_up_s},
         "controller": asdict(p.controller),
-        "partition": p.partition.name, "options": controller.goals, "option_cutoffs": controller.cutoffs,
-        "decisions": controller.decisions().to_json(),
+        "partition": p.partition.name, "options": lap.options, "option_cutoffs": lap.cutoffs,
+        "decisions": lap.decisions.to_json(),
     }
 
 

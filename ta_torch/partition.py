@@ -28,11 +28,11 @@ class PartitionError(UserError, ValueError):
 
 @dataclass(frozen=True)
 class Partition:
-    """``n_u x n_h x n_v`` goal cells over the termination set."""
+    """``n_u x n_h x n_v`` goal cells over the termination set (default: the paper's 5 x 5 x 4 = 100)."""
 
-    n_u: int
-    n_h: int
-    n_v: int
+    n_u: int = 5
+    n_h: int = 5
+    n_v: int = 4
 
     def __post_init__(self):
         for key in ("n_u", "n_h", "n_v"):

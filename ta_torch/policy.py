@@ -138,6 +138,11 @@ class ControllerSettings:
     cruise_tie: float = 1.0
     cruise_ahead: int = 2
 
+    @classmethod
+    def argmin(cls) -> ControllerSettings:
+        """The plain ``argmin_g V_g(s) + C(k, c, g)`` of SPEC section 5: no look-ahead, no ties."""
+        return cls(lookahead=0, centre_tie=0.0, cruise_tie=0.0)
+
     def __post_init__(self):
         if not isinstance(self.lookahead, int) or isinstance(self.lookahead, bool) or not 0 <= self.lookahead <= 3:
             raise ConfigError(f"controller.lookahead must be 0, 1, 2 or 3 tiles; got {self.lookahead!r}")
@@ -206,9 +211,9 @@ class HRLController:
     cell, option, its predicted cost and completion, and afterwards the steps it took.
     """
 
-    def __init__(self, policy: AbstractPolicy, option_step_limit: int,
-                 settings: ControllerSettings = ControllerSettings(lookahead=0, centre_tie=0.0, cruise_tie=0.0),
+    def __init__(self, policy: AbstractPolicy, option_step_limit: int, settings: ControllerSettings | None = None,
                  failure_cost: float = 1000.0):
+        settings = ControllerSettings() if settings is None else settings
         self.policy = policy
         self.executor = policy.executor
         self.option_step_limit = option_step_limit

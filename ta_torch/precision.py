@@ -26,7 +26,7 @@ from ta_torch.library import load_library, read_metadata
 from ta_torch.option_model import CONTEXTS, build_tables
 from ta_torch.options import CAP, SuccessorPolicy
 from ta_torch.partition import Partition, PseudoReward
-from ta_torch.policy import HRLController
+from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.track import STANDARD_TRACKS, make_track
 
 
@@ -64,7 +64,7 @@ def laps(path: Path, succ_bits: int | None = None, true_bits: int | None = None)
     for name, tiles in transfer_tracks().items():
         track = make_track(tiles, name=name)
         policy = dp.learn(track, library, model=models).policy
-        lap = drive(track, HRLController(policy, dp.option_step_limit), "hrl", 2000)
+        lap = drive(track, HRLController(policy, dp.option_step_limit, ControllerSettings.argmin()), "hrl", 2000)
         out[name] = lap.steps
     return out
 

@@ -13,7 +13,7 @@ from ta_torch.frames import TrackFrames
 from ta_torch.option_model import tile_context
 from ta_torch.options import OptionExecutor
 from ta_torch.partition import Partition
-from ta_torch.policy import AbstractPolicy, HRLController
+from ta_torch.policy import AbstractPolicy, ControllerSettings, HRLController
 from ta_torch.track import make_track
 
 
@@ -26,7 +26,7 @@ def test_dp_learns_a_lap_that_replays_and_reuses_outcomes_across_tiles():
     track = make_track("SSSSSSSSLSS")
     learner = AbstractDP(samples_per_cell=2)
     result = learner.learn(track, small_library())
-    lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)
+    lap = drive(track, HRLController(result.policy, learner.option_step_limit, ControllerSettings.argmin()), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
     # straights followed by straights share one context: their entry states are simulated once
     assert result.stats["simulated"] == result.stats["distinct_entries"] < result.stats["model_samples"]
@@ -38,7 +38,7 @@ def test_abstract_qlearning_learns_a_lap_that_replays():
     learner = AbstractQLearning(n_cars=256, explore_cars=256, seed=2)
     result = learner.learn(track, small_library())
     assert result.stats["finishes"] > 0
-    lap = drive(track, HRLController(result.policy, learner.option_step_limit), "hrl", 400)
+    lap = drive(track, HRLController(result.policy, learner.option_step_limit, ControllerSettings.argmin()), "hrl", 400)
     assert lap.finished and replay_trajectory(lap.to_json()) is None
 
 
@@ -47,7 +47,7 @@ def test_a_stuck_option_is_cut_off_and_another_is_chosen():
     track = make_track("SSS")
     completion = torch.zeros(track.n_tiles, library.partition.n_cells, library.n_goals)
     policy = AbstractPolicy(completion, OptionExecutor(library, TrackFrames(track)))
-    controller = HRLController(policy, option_step_limit=3)
+    controller = HRLController(policy, option_step_limit=3, settings=ControllerSettings.argmin())
     drive(track, controller, "hrl", 60)
     assert controller.cutoffs > 0
     assert len(controller.goals) > track.n_tiles  # it chose again after each cut-off

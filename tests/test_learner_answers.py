@@ -20,7 +20,7 @@ from ta_torch.evaluate import drive
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import ContextModel, ModelSettings, entry_band, going_on, snap
 from ta_torch.options import OptionExecutor, run_options
-from ta_torch.policy import HRLController
+from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.sim import start_states
 from ta_torch.track import make_track
 
@@ -32,7 +32,7 @@ def learned(tiles: str, learner: str, seed: int = 0):
     abstract = (AbstractDP(seed=seed, precompute=False) if learner == "dp"
                 else AbstractQLearning(n_cars=1024, explore_cars=512, seed=seed))
     result = abstract.learn(track, small_library())
-    lap = drive(track, HRLController(result.policy, abstract.option_step_limit), "hrl", 500)
+    lap = drive(track, HRLController(result.policy, abstract.option_step_limit, ControllerSettings.argmin()), "hrl", 500)
     start, tile = start_states(track, 1)
     predicted = float(result.policy.entry_value(start, tile, torch.zeros(1, dtype=torch.long))[0])
     return track, result, lap, predicted

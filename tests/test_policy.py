@@ -12,7 +12,7 @@ from ta_torch.evaluate import drive
 from ta_torch.frames import TrackFrames
 from ta_torch.options import OptionExecutor
 from ta_torch.partition import Partition
-from ta_torch.policy import AbstractPolicy, HRLController
+from ta_torch.policy import AbstractPolicy, ControllerSettings, HRLController
 from ta_torch.sim import TrackSim
 from ta_torch.track import make_track
 
@@ -21,7 +21,7 @@ def test_each_decision_is_the_policys_argmin_and_the_steps_add_up_to_the_lap():
     track = make_track("SSLSRSS")
     learner = AbstractDP(samples_per_cell=2)
     policy = learner.learn(track, small_library()).policy
-    controller = HRLController(policy, learner.option_step_limit)
+    controller = HRLController(policy, learner.option_step_limit, ControllerSettings.argmin())
     lap = drive(track, controller, "hrl", 400)
     d = controller.decisions()
     assert lap.finished and d.cut_off.sum() == 0
@@ -46,7 +46,8 @@ def test_cut_offs_are_marked_and_followed_by_a_redecision_in_the_same_tile():
     library = random_library(Partition(2, 3, 1), seed=5)
     track = make_track("SSS")
     completion = torch.zeros(track.n_tiles, library.partition.n_cells, library.n_goals)
-    controller = HRLController(AbstractPolicy(completion, OptionExecutor(library, TrackFrames(track))), 3)
+    controller = HRLController(AbstractPolicy(completion, OptionExecutor(library, TrackFrames(track))), 3,
+                               ControllerSettings.argmin())
     lap = drive(track, controller, "hrl", 60)
     d = controller.decisions()
     assert int(d.cut_off.sum()) == controller.cutoffs > 0
@@ -59,7 +60,8 @@ def test_cut_offs_are_marked_and_followed_by_a_redecision_in_the_same_tile():
 def test_decisions_are_recorded_per_car_in_a_batch():
     track = make_track("SSLS")
     learner = AbstractDP(samples_per_cell=2)
-    controller = HRLController(learner.learn(track, small_library()).policy, learner.option_step_limit)
+    controller = HRLController(learner.learn(track, small_library()).policy, learner.option_step_limit,
+                               ControllerSettings.argmin())
     sim = TrackSim(track)
     state, tile = sim.start(3)
     state[1, 0] += 0.3  # three cars, apart
