@@ -15,17 +15,17 @@ from pathlib import Path
 
 import torch
 
-from ta_torch import store
+from ta_torch.store import Kind, StoreError, read_header, read_tensors, write
 
 FORMAT_VERSION = "2"  # 2: written by ta_torch.store (kind, dynamics version, checksums); 1: before it, unversioned
 
 
-class CheckpointError(store.StoreError):
+class CheckpointError(StoreError):
     """A checkpoint file that cannot be resumed from; the message says why and what to do."""
 
 
-STORE_KIND = store.Kind("checkpoint", FORMAT_VERSION, "checkpoint", "delete it to start the stage afresh",
-                        CheckpointError, legacy_keys=("key", "state"))
+STORE_KIND = Kind("checkpoint", FORMAT_VERSION, "checkpoint", "delete it to start the stage afresh",
+                  CheckpointError, legacy_keys=("key", "state"))
 
 
 class Checkpoint:
@@ -49,7 +49,7 @@ class Checkpoint:
     def save(self, tensors: dict[str, torch.Tensor], state: dict) -> None:
         if self.path is None:
             return
-        store.write(self.path, STORE_KIND, tensors, {"key": self.key, "state": json.dumps(state)})
+        write(self.path, STORE_KIND, tensors, {"key": self.key, "state": json.dumps(state)})
         self._last = time.monotonic()
 
     def load(self) -> tuple[dict[str, torch.Tensor], dict] | None:
@@ -57,7 +57,7 @@ class Checkpoint:
         file that cannot be resumed from (unreadable, of another format or dynamics, or another run's)."""
         if self.path is None or not self.path.exists():
             return None
-        header = store.read_header(self.path, STORE_KIND)
+        header = read_header(self.path, STORE_KIND)
         if header.metadata.get("key") != self.key:
             raise STORE_KIND.fail(self.path, "was written by another run configuration")
         try:
@@ -66,7 +66,7 @@ class Checkpoint:
             raise STORE_KIND.fail(self.path, f"is corrupted: its state metadata is not JSON ({err})") from None
         if not isinstance(state, dict):
             raise STORE_KIND.fail(self.path, "is corrupted: its state metadata is not a JSON object")
-        return store.read_tensors(header, STORE_KIND), state
+        return read_tensors(header, STORE_KIND), state
 
     def clear(self) -> None:
         if self.path is not None:

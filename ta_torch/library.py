@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from ta_torch import sim, store
+import ta_torch.sim
 from ta_torch.domain import GridSpacing, live_nodes
 from ta_torch.options import (
     TILE_KINDS,
@@ -38,6 +38,17 @@ from ta_torch.options import (
 )
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS
+from ta_torch.store import (
+    Header,
+    Kind,
+    Reader,
+    StoreError,
+    checksums,
+    content_checksums,
+    parse_header,
+    write,
+)
+from ta_torch.store import read_header as read_stored_header
 
 # 3: successor values instead of action values, only the live nodes, compressed, read when first used;
 # 2: written by ta_torch.store (kind, dynamics version, checksums)
@@ -46,13 +57,13 @@ KEYS = ("format_version", "dynamics", "spacing", "partition", "pseudo_reward", "
 FORMS = {SuccessorPolicy.form: ("succ",), AirportsPolicy.form: ("fine", "coarse"), ActionPolicy.form: ("q",)}
 
 
-class LibraryError(store.StoreError):
+class LibraryError(StoreError):
     """An option library file that cannot be used for this run; the message says why and what to do."""
 
 
-STORE_KIND = store.Kind("library", FORMAT_VERSION, "option library",
-                        "re-learn it (delete the file or set library.path elsewhere)", LibraryError,
-                        legacy_keys=("spacing", "partition", "learner"))
+STORE_KIND = Kind("library", FORMAT_VERSION, "option library",
+                  "re-learn it (delete the file or set library.path elsewhere)", LibraryError,
+                  legacy_keys=("spacing", "partition", "learner"))
 
 
 def defining_metadata(spacing: GridSpacing, partition: Partition, pseudo: PseudoReward, learner: dict) -> dict:
@@ -62,7 +73,7 @@ def defining_metadata(spacing: GridSpacing, partition: Partition, pseudo: Pseudo
         part["hierarchy"] = "airports"
     return {
         "format_version": FORMAT_VERSION,
-        "dynamics": sim.DYNAMICS_VERSION,
+        "dynamics": ta_torch.sim.DYNAMICS_VERSION,
         "spacing": json.dumps(asdict(spacing), sort_keys=True),
         "partition": json.dumps(part, sort_keys=True),
         "pseudo_reward": json.dumps(asdict(pseudo), sort_keys=True),
@@ -105,6 +116,25 @@ def library_metadata(library: OptionLibrary) -> dict:
     return meta
 
 
+def library_fingerprint(library: OptionLibrary | Header) -> str:
+    """A digest of what defines a library *and* of this learned instance (its stats, which hold its learning times,
+    and its tensors' content checksums), so that a model built from an earlier library of the same name is never
+    used with a re-learned one. From a library file's header alone (no tensor is read), or from a library in memory
+    (its ``fingerprint`` when it was read from or written to a file)."""
+    if isinstance(library, Header):
+        meta, sums = library.metadata, content_checksums(library)
+    elif library.fingerprint is not None:
+        return library.fingerprint
+    else:
+        meta, sums = library_metadata(library), checksums(library_tensors(library), cached=True)
+    try:
+        stats = json.dumps(json.loads(meta.get("stats", "{}")), sort_keys=True)
+    except json.JSONDecodeError:
+        stats = meta.get("stats")
+    identity = {**{key: meta.get(key) for key in KEYS}, "stats": stats, "checksums": sums}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def _compressed(tensors: dict[str, torch.Tensor]) -> list[str]:
     return [name for name in tensors if not name.endswith(".parent")]
 
@@ -113,21 +143,18 @@ def save_library(library: OptionLibrary, path: Path, workers: int = 1) -> None:
     """Write the library (its value tables compressed, on ``workers`` threads) and set its ``fingerprint`` from the
     file written."""
     tensors = library_tensors(library)
-    store.write(Path(path), STORE_KIND, tensors, library_metadata(library), compress=_compressed(tensors),
-                workers=workers)
-    from ta_torch.option_model import library_fingerprint
-
+    write(Path(path), STORE_KIND, tensors, library_metadata(library), compress=_compressed(tensors), workers=workers)
     library.fingerprint = library_fingerprint(read_header(path))
 
 
 def read_metadata(path: Path) -> dict:
     """The metadata of a library file, without reading its tensors (its structure checked, nothing else)."""
-    return store.parse_header(path, STORE_KIND).metadata
+    return parse_header(path, STORE_KIND).metadata
 
 
-def read_header(path: Path) -> store.Header:
+def read_header(path: Path) -> Header:
     """The header of a current library file (kind, format, dynamics and checksums checked), without its tensors."""
-    return store.read_header(path, STORE_KIND)
+    return read_stored_header(path, STORE_KIND)
 
 
 def check_metadata(path: Path, found: dict, expected: dict) -> None:
@@ -141,7 +168,7 @@ def check_metadata(path: Path, found: dict, expected: dict) -> None:
                                         f"{expected[key]} in the run{why}")
 
 
-def _node_count(header: store.Header, name: str) -> int:
+def _node_count(header: Header, name: str) -> int:
     _, shape = header.stored_as(name) if name in header.tensors else ("", ())
     return shape[0] if len(shape) == 1 else 0
 
@@ -169,7 +196,7 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
         raise STORE_KIND.fail(path, f"is corrupted: its policy metadata is {form!r}, not one of {', '.join(FORMS)}")
     if (form == AirportsPolicy.form) != isinstance(partition, Airports):
         raise STORE_KIND.fail(path, f"is corrupted: its policy is {form} but its partition is {partition.name}")
-    reader = store.Reader(header, STORE_KIND)
+    reader = Reader(header, STORE_KIND)
     g = partition.n_cells
     sets = {}
     for kind in TILE_KINDS:
@@ -206,8 +233,6 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
             policy = AirportsPolicy(grid, table(f"{kind}.fine", fine_nodes, (g,)),
                                     table(f"{kind}.coarse", nodes, (partition.coarse().n_cells,)), parent)
         sets[kind] = OptionSet(kind, grid, policy, table(f"{kind}.v_true", nodes, (g,)))
-    from ta_torch.option_model import library_fingerprint
-
     library = OptionLibrary(spacing, partition, pseudo, learner, sets, stats, library_fingerprint(header))
     if not lazy:
         for opts in sets.values():
@@ -216,7 +241,7 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
     return library
 
 
-def _nodes(reader: store.Reader, name: str, n_nodes: int) -> torch.Tensor:
+def _nodes(reader: Reader, name: str, n_nodes: int) -> torch.Tensor:
     nodes = reader.tensor(name).long()
     if len(nodes) and (int(nodes.min()) < 0 or int(nodes.max()) >= n_nodes or not bool((nodes.diff() > 0).all())):
         raise STORE_KIND.fail(reader.header.path, f"is corrupted: tensor {name} is not an ascending list of the "

@@ -30,21 +30,29 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
 
-from ta_torch import sim, store
+import ta_torch.sim
 from ta_torch.frames import TrackFrames
-from ta_torch.grid import Corners, UniformGrid
 from ta_torch.learners.base import map_workers, single_threaded_ops
-from ta_torch.library import KEYS, library_metadata, library_tensors
+from ta_torch.library import library_fingerprint
+from ta_torch.model_keys import (
+    Rows,
+    cell_dtype,
+    decode_corners,
+    decode_state,
+    encode_state,
+    entry_band,
+    first_of_each,
+)
 from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
-from ta_torch.sim import HEADING_STEP, SPEED_STEP, STRAIGHT_ON, wrap_index
-from ta_torch.track import START_X, exit_frame, make_track, tile_margin
+from ta_torch.sim import SPEED_STEP, STRAIGHT_ON
+from ta_torch.store import Kind, StoreError, read_header, read_tensors, write
+from ta_torch.track import exit_frame, make_track, tile_margin
 
 # 6: one outcome code, end states as the next tile's node and an offset, compressed; 5: options never speed up
 # straight on into a wall from a stop; 4: written by ta_torch.store (kind, dynamics version, checksums); 3: options
@@ -56,12 +64,12 @@ _SWAP = str.maketrans("LR", "RL")
 _CARS_PER_BATCH = 300_000  # option runs simulated at once while building a table
 
 
-class OptionModelError(store.StoreError):
+class OptionModelError(StoreError):
     """An option-model file that cannot be used for this run; the message says why and what to do."""
 
 
-STORE_KIND = store.Kind("option_model", FORMAT_VERSION, "option model", "delete {parent} to rebuild the option model",
-                        OptionModelError, legacy_keys=("context", "library", "settings"))
+STORE_KIND = Kind("option_model", FORMAT_VERSION, "option model", "delete {parent} to rebuild the option model",
+                  OptionModelError, legacy_keys=("context", "library", "settings"))
 
 
 def tile_context(tiles: str, k: int) -> str:
@@ -96,78 +104,6 @@ class ModelSettings:
         return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
 
 
-def snap(local: torch.Tensor, grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Option-frame states ``(N, 4)`` -> the nearest grid nodes' states (positions on every ``cells``-th node)
-    and their flat node index (the key)."""
-    idx = [torch.round((local[:, d] - grid.low[d]) / grid.spacing[d]).long() for d in range(4)]
-    idx[0], idx[1] = torch.round(idx[0] / cells).long() * cells, torch.round(idx[1] / cells).long() * cells
-    idx[0], idx[1] = idx[0].clamp(0, grid.size[0] - 1), idx[1].clamp(0, grid.size[1] - 1)
-    idx[2] = torch.remainder(idx[2], grid.size[2])
-    key = ((idx[0] * grid.size[1] + idx[1]) * grid.size[2] + idx[2]) * grid.size[3] + idx[3]
-    snapped = local.clone()
-    snapped[:, 0] = grid.low[0] + idx[0].to(local.dtype) * grid.spacing[0]  # float64 like the states, not
-    snapped[:, 1] = grid.low[1] + idx[1].to(local.dtype) * grid.spacing[1]  # torch's float32 default
-    return snapped, key
-
-
-def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every snapped state a car can enter a tile with, and the start state: ``(n, 4)`` states, ``(n,)`` keys.
-
-    A car that crossed the previous exit edge this step, with heading ``h`` and speed ``v`` after the step,
-    is at most ``v cos h`` past it: its node lies at most half a cell beyond that.
-    """
-    nodes = grid.node_coords()
-    x, y, h, v = nodes.unbind(1)
-    reach = v * torch.cos(h) + cells * grid.spacing[0] / 2 + 1e-9
-    band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() <= math.pi / 2 + 1e-9) & (v > grid.spacing[3] / 2)
-    start = torch.tensor([[START_X, 0.0, 0.0, 0.0]], dtype=nodes.dtype)
-    local, key = snap(torch.cat([nodes[band], start]), grid, cells)
-    key, first = first_of_each(key)
-    return local[first], key
-
-
-class _Rows:
-    """A growable table of named row tensors keyed by a long key; appends cost O(1) amortised."""
-
-    def __init__(self):
-        self.keys = torch.empty(0, dtype=torch.long)
-        self.columns: dict[str, torch.Tensor] = {}
-        self._sorted, self._order = self.keys, self.keys
-
-    def __len__(self) -> int:
-        return len(self.keys)
-
-    def append(self, keys: torch.Tensor, rows: dict[str, torch.Tensor]) -> None:
-        n_old, n_new = len(self.keys), len(keys)
-        for name, value in rows.items():
-            store = self.columns.get(name)
-            if store is None or store.shape[0] < n_old + n_new:
-                grown = value.new_empty((max(2 * (n_old + n_new), 64), *value.shape[1:]))
-                if store is not None:
-                    grown[:n_old] = store[:n_old]
-                self.columns[name] = store = grown
-            store[n_old:n_old + n_new] = value
-        self.keys = torch.cat([self.keys, keys])
-        self._sorted, self._order = torch.sort(self.keys)
-
-    def find(self, keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Row positions of ``keys`` and whether each is present."""
-        if len(self.keys) == 0:
-            return torch.zeros_like(keys), torch.zeros_like(keys, dtype=torch.bool)
-        at = torch.searchsorted(self._sorted, keys).clamp(max=len(self.keys) - 1)
-        return self._order[at], self._sorted[at] == keys
-
-    def get(self, name: str, pos: torch.Tensor) -> torch.Tensor:
-        return self.columns[name].index_select(0, pos)
-
-    def export(self) -> dict[str, torch.Tensor]:
-        return {"keys": self.keys, **{k: v[:len(self.keys)].contiguous() for k, v in self.columns.items()}}
-
-
-def _cell_dtype(n_cells: int) -> torch.dtype:
-    return torch.uint8 if n_cells <= 255 else torch.int16 if n_cells <= 32767 else torch.int32
-
-
 class ContextModel:
     """The outcome table of one context: a two-tile track (one tile before the finish) standing in for every tile
     of that context, and every option's outcome from each entry state seen so far."""
@@ -185,8 +121,8 @@ class ContextModel:
         self.executor = OptionExecutor(library, self.frames)
         self.grid = library.sets[context[0]].grid
         self.next_set = library.sets["S" if context[1] == "S" else "L"]  # the next tile's options (unused for "F")
-        self.outcomes = _Rows()
-        self._onward = _Rows()  # (G, G) true costs of every option from each outcome, filled on demand
+        self.outcomes = Rows()
+        self._onward = Rows()  # (G, G) true costs of every option from each outcome, filled on demand
         self.online = 0  # entry states simulated on demand (not in the stored table)
 
     def simulate(self, local: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -223,11 +159,11 @@ class ContextModel:
         code[ran.finished] = FINISHED
         code[ran.failed] = FAILED
         code[hopeless] = SKIPPED
-        out = {"code": code, "cell": cell.to(_cell_dtype(self.n_goals))}
-        out["next_key"], out["next_offset"] = self._encode_next(code, ran.state)
+        out = {"code": code, "cell": cell.to(cell_dtype(self.n_goals))}
+        out["next_key"], out["next_offset"] = self.encode_next(code, ran.state)
         return out, ran.state, illegal
 
-    def _encode_next(self, code: torch.Tensor, end: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def encode_next(self, code: torch.Tensor, end: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The next-tile columns of runs that went on, from their end states (world frame of the context's track)."""
         key = torch.zeros(len(code), dtype=torch.int32)
         offset = torch.zeros(len(code), 2, dtype=torch.float32)
@@ -302,7 +238,7 @@ class ContextModel:
         meta = {"context": self.context, "library": fingerprint,
                 "settings": json.dumps(asdict(self.settings), sort_keys=True), "stats": json.dumps(stats)}
         tensors = self.outcomes.export()
-        store.write(Path(path), STORE_KIND, tensors, meta, compress=list(tensors))
+        write(Path(path), STORE_KIND, tensors, meta, compress=list(tensors))
 
     @classmethod
     def load(cls, path: Path, context: str, library: OptionLibrary, fingerprint: str,
@@ -311,7 +247,7 @@ class ContextModel:
         path = Path(path)
         expected = {"context": context, "library": fingerprint,
                     "settings": json.dumps(asdict(settings), sort_keys=True)}
-        header = store.read_header(path, STORE_KIND)
+        header = read_header(path, STORE_KIND)
         meta = header.metadata
         for key, want in expected.items():
             if meta.get(key) != want:
@@ -320,9 +256,9 @@ class ContextModel:
                                             f"{want!r} in the run")
         n = header.stored_as("keys")[1][0] if "keys" in header.tensors and len(header.stored_as("keys")[1]) == 1 else 0
         g = library.n_goals
-        shapes = {"keys": ((n,), torch.long), "code": ((n, g), torch.uint8), "cell": ((n, g), _cell_dtype(g)),
+        shapes = {"keys": ((n,), torch.long), "code": ((n, g), torch.uint8), "cell": ((n, g), cell_dtype(g)),
                   "next_key": ((n, g), torch.int32), "next_offset": ((n, g, 2), torch.float32)}
-        tensors = store.read_tensors(header, STORE_KIND, shapes, finite=("next_offset",))
+        tensors = read_tensors(header, STORE_KIND, shapes, finite=("next_offset",))
         if bool((tensors["code"] > SKIPPED).any()):
             raise STORE_KIND.fail(path, "is corrupted: tensor code holds an unknown outcome code")
         model = cls(context, library, settings)
@@ -442,7 +378,7 @@ def _build_kind(library: OptionLibrary, settings: ModelSettings, wanted: list[st
         again = 0
         if context[1] != "F":
             cols["code"][cols["code"] == FINISHED] = GOING  # crossed onto tile N: went on
-            cols["next_key"], cols["next_offset"] = model._encode_next(cols["code"], end)
+            cols["next_key"], cols["next_offset"] = model.encode_next(cols["code"], end)
             redo = illegal[:, NEXT_KINDS.index(context[1])].nonzero().flatten()
             again = len(redo)
             for i in range(0, len(redo), _CARS_PER_BATCH):
@@ -460,82 +396,9 @@ def _build_kind(library: OptionLibrary, settings: ModelSettings, wanted: list[st
     return out
 
 
-def encode_state(local: torch.Tensor, grid: UniformGrid) -> tuple[torch.Tensor, torch.Tensor]:
-    """Option-frame states ``(n, 4)`` -> their nearest grid node ``(n,)`` int32 and the offset of their position from
-    it, ``(n, 2)`` float32 rounded toward zero (so that the node stays the nearest; see ``decode_state``)."""
-    snapped, key = snap(local, grid)
-    offset64 = local[:, :2] - snapped[:, :2]
-    offset = offset64.float()
-    away = offset.double().abs() > offset64.abs()
-    offset = torch.where(away, torch.nextafter(offset, torch.zeros_like(offset)), offset)
-    return key.to(torch.int32), offset
-
-
-def decode_state(key: torch.Tensor, offset: torch.Tensor, grid: UniformGrid) -> torch.Tensor:
-    """``(n, 4)`` float64 states from ``encode_state``: node position plus offset, and the node's heading and speed as
-    the simulator writes them (``h * HEADING_STEP`` for lattice index ``h``, ``v / 10`` for speed index ``v``)."""
-    key = key.long()
-    sizes = grid.size
-    v = key % sizes[3]
-    h = torch.div(key, sizes[3], rounding_mode="floor") % sizes[2]
-    iy = torch.div(key, sizes[3] * sizes[2], rounding_mode="floor") % sizes[1]
-    ix = torch.div(key, sizes[3] * sizes[2] * sizes[1], rounding_mode="floor")
-    x = grid.low[0] + ix.double() * grid.spacing[0] + offset[:, 0].double()
-    y = grid.low[1] + iy.double() * grid.spacing[1] + offset[:, 1].double()
-    heading = wrap_index(torch.round((grid.low[2] + h.double() * grid.spacing[2]) / HEADING_STEP)) * HEADING_STEP
-    lattice = torch.round((grid.low[3] + v.double() * grid.spacing[3]) / SPEED_STEP)
-    speed = lattice / 10.0 if SPEED_STEP == 0.1 else lattice * SPEED_STEP
-    return torch.stack([x, y, heading, speed], 1)
-
-
-def decode_corners(key: torch.Tensor, offset: torch.Tensor, grid: UniformGrid) -> Corners:
-    """``grid.locate(decode_state(key, offset, grid))`` for a grid that interpolates x and y and looks heading and speed
-    up (``exact``), straight from the node and the offset (the same corners; weights up to float rounding)."""
-    if tuple(grid.exact) != (False, False, True, True):
-        return grid.locate(decode_state(key, offset, grid))
-    key = key.long()
-    plane = grid.size[2] * grid.size[3]  # x and y strides: nodes per (x, y) position, per x row
-    iy = torch.div(key, plane, rounding_mode="floor") % grid.size[1]
-    ix = torch.div(key, plane * grid.size[1], rounding_mode="floor")
-    base = key - (ix * grid.size[1] + iy) * plane  # the heading and speed part of the flat index
-    lows, fracs = [], []
-    for d, i in ((0, ix), (1, iy)):  # as grid.locate: clamped to the grid, the top cell's upper node for the last
-        t = (i.double() + offset[:, d].double() / grid.spacing[d]).clamp(0, grid.size[d] - 1)
-        i0 = torch.floor(t).clamp(max=max(grid.size[d] - 2, 0))
-        lows.append(i0.long())
-        fracs.append(t - i0)
-    x1 = (lows[0] + 1).clamp(max=grid.size[0] - 1)
-    y1 = (lows[1] + 1).clamp(max=grid.size[1] - 1)
-    stride = grid.size[1] * plane
-    index = torch.stack([base + lows[0] * stride + lows[1] * plane, base + lows[0] * stride + y1 * plane,
-                         base + x1 * stride + lows[1] * plane, base + x1 * stride + y1 * plane], 1)
-    fx, fy = fracs
-    weight = torch.stack([(1 - fx) * (1 - fy), (1 - fx) * fy, fx * (1 - fy), fx * fy], 1)
-    return Corners(index, weight)
-
-
 def going_on(out: dict[str, torch.Tensor]) -> torch.Tensor:
     """Options that went on into the next tile: neither finished, failed nor skipped."""
     return ~out["finished"] & ~out["failed"] & ~out["skipped"]
-
-
-def library_fingerprint(library: OptionLibrary | store.Header) -> str:
-    """A digest of what defines a library *and* of this learned instance (its stats, which hold its learning times,
-    and its tensors' content checksums), so that a model built from an earlier library of the same name is never
-    used with a re-learned one. From a library file's header alone (no tensor is read), or from a library in memory
-    (its ``fingerprint`` when it was read from or written to a file)."""
-    if isinstance(library, store.Header):
-        meta, sums = library.metadata, store.content_checksums(library)
-    elif library.fingerprint is not None:
-        return library.fingerprint
-    else:
-        meta, sums = library_metadata(library), store.checksums(library_tensors(library), cached=True)
-    try:
-        stats = json.dumps(json.loads(meta.get("stats", "{}")), sort_keys=True)
-    except json.JSONDecodeError:
-        stats = meta.get("stats")
-    identity = {**{key: meta.get(key) for key in KEYS}, "stats": stats, "checksums": sums}
-    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSettings) -> Path:
@@ -543,7 +406,7 @@ def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSetting
     settings, the table format and the dynamics version (a re-learned library, other settings, a new format or a
     changed simulator get a directory of their own)."""
     library_path = Path(library_path)
-    key = f"{FORMAT_VERSION}:{sim.DYNAMICS_VERSION}:{library_fingerprint(library)}:{settings.digest()}"
+    key = f"{FORMAT_VERSION}:{ta_torch.sim.DYNAMICS_VERSION}:{library_fingerprint(library)}:{settings.digest()}"
     digest = hashlib.sha256(key.encode()).hexdigest()[:12]
     return library_path.parent / f"{library_path.stem}.model-{digest}"
 
@@ -579,31 +442,15 @@ def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSetting
                     "bytes": size}
 
 
-def first_of_each(key: torch.Tensor, inverse: bool = False):
-    """Distinct keys and the index of the first occurrence of each (and, with ``inverse``, the index of each key's
-    distinct key)."""
-    unique, where = torch.unique(key, return_inverse=True)
-    first = torch.full((len(unique),), len(key), dtype=torch.long).scatter_reduce_(
-        0, where, torch.arange(len(key)), reduce="amin")  # the least index of repeated keys
-    return (unique, first, where) if inverse else (unique, first)
-
-
 __all__ = [
     "CONTEXTS",
     "ContextModel",
     "ModelSettings",
     "OptionModelError",
     "build_tables",
-    "decode_corners",
-    "decode_state",
-    "encode_state",
-    "entry_band",
-    "first_of_each",
     "going_on",
-    "library_fingerprint",
     "model_dir",
     "obtain_model",
-    "snap",
     "tile_context",
     "track_contexts",
 ]

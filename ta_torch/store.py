@@ -14,30 +14,25 @@ match their checksum. A refused file is never overwritten or removed. The header
 shapes) is read without reading any tensor: ``read_header``; a ``Reader`` then reads single tensors when they are
 first needed (``read_tensors`` reads them all).
 
-**Compressed tensors.** ``write(..., compress=names)`` stores those tensors losslessly compressed: the tensor's
-bytes split into byte planes (every element's first byte, then every second byte, ...), each plane a zlib stream
-(or raw where zlib would not shrink it), all in one ``uint8`` tensor. The ``encodings`` metadata records, per such
-tensor, the codec, its dtype and shape, each plane's length and the checksum of its decoded bytes (its *content*
-checksum, which ``content_checksums`` gives for every tensor). The ``checksums`` are those of the bytes stored, so
-a damaged file is refused before anything is decoded.
+**Compressed tensors.** ``write(..., compress=names)`` stores those tensors losslessly compressed
+(``ta_torch.codec``): the tensor's bytes split into byte planes (every element's first byte, then every second
+byte, ...), each plane a zlib stream (or raw where zlib would not shrink it), all in one ``uint8`` tensor. The
+``encodings`` metadata records, per such tensor, the codec, its dtype and shape, each plane's length and the
+checksum of its decoded bytes (its *content* checksum, which ``content_checksums`` gives for every tensor). The
+``checksums`` are those of the bytes stored, so a damaged file is refused before anything is decoded.
 
-``python -m ta_torch.store list|prune`` lists the stored files and removes those that can never be used again.
+``python -m ta_torch.inventory list|prune`` lists the stored files and removes those that can never be used again.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import math
 import os
-import sys
-import time
-import warnings
 import weakref
 import zlib
 from collections.abc import Iterable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -45,24 +40,18 @@ from typing import NamedTuple
 import torch
 from safetensors.torch import save_file
 
-from ta_torch import sim
+import ta_torch.sim
+from ta_torch.codec import CODE_DTYPES, CODEC, DTYPE_CODES, Encoding, content_digest, decode_planes, encode
 from ta_torch.errors import UserError
-from ta_torch.io import TMP_SUFFIX, atomic_write
+from ta_torch.io import atomic_write
 
 STORE_KEYS = ("ta_torch_kind", "format_version", "dynamics", "checksums")
 MAX_HEADER = 100_000_000  # bytes; safetensors' own bound
-TMP_STALE_S = 3600.0  # a temporary file untouched this long is a leftover of an interrupted write
-# safetensors dtype codes: bytes per element, and the torch dtypes callers name
+# safetensors dtype codes: bytes per element (the torch dtypes callers name: ``codec.DTYPE_CODES``)
 ITEM_BYTES = {"BOOL": 1, "U8": 1, "I8": 1, "F8_E5M2": 1, "F8_E4M3": 1, "I16": 2, "U16": 2, "F16": 2, "BF16": 2,
               "I32": 4, "U32": 4, "F32": 4, "I64": 8, "U64": 8, "F64": 8}
-DTYPE_CODES = {torch.bool: "BOOL", torch.uint8: "U8", torch.int8: "I8", torch.int16: "I16", torch.float16: "F16",
-               torch.bfloat16: "BF16", torch.int32: "I32", torch.float32: "F32", torch.int64: "I64",
-               torch.float64: "F64"}
 _CODE_NAMES = {code: str(dtype).removeprefix("torch.") for dtype, code in DTYPE_CODES.items()}
-_CODE_DTYPES = {code: dtype for dtype, code in DTYPE_CODES.items()}
 ENCODINGS = "encodings"  # metadata key of the compressed tensors (see the module docstring)
-CODEC = "zlib-planes"
-ZLIB_LEVEL = 1  # zlib's fastest level: most of the gain, at some 25 MB/s a thread
 READ_BYTES = 1 << 23  # bytes read at once
 
 
@@ -140,26 +129,6 @@ class Header:
         return entry.end - entry.start
 
 
-@dataclass(frozen=True)
-class Encoding:
-    """How a compressed tensor is stored (see the module docstring).
-
-    Attributes:
-        dtype, shape: the decoded tensor's dtype code (``"F32"``) and shape.
-        planes: per byte plane, ``(stored length, compressed)``.
-        content: sha256 of the decoded tensor's bytes.
-    """
-
-    dtype: str
-    shape: tuple[int, ...]
-    planes: tuple[tuple[int, bool], ...]
-    content: str
-
-    def to_json(self) -> dict:
-        return {"codec": CODEC, "dtype": self.dtype, "shape": list(self.shape),
-                "planes": [[n, z] for n, z in self.planes], "content": self.content}
-
-
 class Problem(NamedTuple):
     """Why a header cannot be used: ``text`` follows the file's name in the message; ``stale`` is True for a file of
     this kind written for another format version or other dynamics (it can never be used again)."""
@@ -173,12 +142,6 @@ class Problem(NamedTuple):
 _MEMO: dict[int, tuple[weakref.ref, int, str]] = {}  # id(tensor) -> (tensor, version counter, digest)
 
 
-def _buffer(t: torch.Tensor) -> memoryview:
-    """The tensor's bytes as safetensors stores them (little-endian, C order): a zero-copy view when contiguous."""
-    flat = t.detach().cpu().contiguous().reshape(-1)
-    return memoryview(flat.view(torch.uint8).numpy())
-
-
 def tensor_checksum(t: torch.Tensor, cached: bool = False) -> str:
     """sha256 hex digest of a tensor's bytes (any dtype, bool included).
 
@@ -188,7 +151,7 @@ def tensor_checksum(t: torch.Tensor, cached: bool = False) -> str:
     hit = _MEMO.get(id(t))
     if cached and hit is not None and hit[0]() is t and hit[1] == t._version:
         return hit[2]
-    digest = hashlib.sha256(_buffer(t)).hexdigest()
+    digest = content_digest(t)
     key = id(t)
     _MEMO[key] = (weakref.ref(t, lambda _, key=key: _MEMO.pop(key, None)), t._version, digest)
     return digest
@@ -207,61 +170,6 @@ def content_checksums(header: Header) -> dict[str, str]:
     return dict(sorted(sums.items()))
 
 
-# -- compression ---------------------------------------------------------------------------------------------------
-
-
-def _planes(t: torch.Tensor) -> torch.Tensor:
-    """``(B, n)`` uint8: a tensor's little-endian bytes, plane by plane."""
-    flat = t.detach().cpu().contiguous().reshape(-1)
-    return flat.view(torch.uint8).view(flat.numel(), flat.element_size()).t().contiguous()
-
-
-def _compress_plane(plane: torch.Tensor) -> tuple[bytes, bool]:
-    raw = plane.numpy().tobytes()
-    packed = zlib.compress(raw, ZLIB_LEVEL)
-    return (packed, True) if len(packed) < len(raw) else (raw, False)
-
-
-def encode(tensors: dict[str, torch.Tensor], workers: int = 1) -> dict[str, tuple[torch.Tensor, Encoding]]:
-    """Compress tensors (see the module docstring): ``{name: (uint8 blob, Encoding)}``. Planes are compressed on
-    ``workers`` threads (zlib releases the GIL)."""
-    jobs = [(name, p, plane) for name, t in tensors.items() for p, plane in enumerate(_planes(t))]
-    if workers > 1 and len(jobs) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            packed = list(pool.map(lambda job: _compress_plane(job[2]), jobs))
-    else:
-        packed = [_compress_plane(job[2]) for job in jobs]
-    out = {}
-    for name, t in tensors.items():
-        parts = [pk for (n, _, _), pk in zip(jobs, packed) if n == name]
-        blob = b"".join(data for data, _ in parts)
-        enc = Encoding(DTYPE_CODES[t.dtype], tuple(t.shape), tuple((len(d), z) for d, z in parts),
-                       tensor_checksum(t))
-        out[name] = (torch.frombuffer(bytearray(blob), dtype=torch.uint8) if blob else torch.zeros(0, dtype=torch.uint8),
-                     enc)
-    return out
-
-
-def _decode_planes(planes, enc: Encoding, out: torch.Tensor | None = None) -> torch.Tensor:
-    """The tensor of a compressed blob whose planes ``planes`` yields as ``(stored bytes, compressed)``, one at a time,
-    decompressed straight into place (into ``out`` if given): at most one plane is held besides the tensor."""
-    if out is None:
-        out = torch.empty(enc.shape, dtype=_CODE_DTYPES[enc.dtype])
-    n = out.numel()
-    width = len(enc.planes)
-    target = out.view(-1).view(torch.uint8).view(n, width) if n else None
-    for p, (data, compressed) in enumerate(planes):
-        plane = zlib.decompress(data) if compressed else data
-        if len(plane) != n:
-            raise zlib.error(f"plane {p} holds {len(plane)} bytes, not {n}")
-        if n:
-            with warnings.catch_warnings():  # read-only bytes: only read here
-                warnings.simplefilter("ignore", UserWarning)
-                target[:, p] = torch.frombuffer(plane, dtype=torch.uint8)
-        del plane, data
-    return out
-
-
 # -- writing -------------------------------------------------------------------------------------------------------
 
 
@@ -272,7 +180,7 @@ def write(path: Path, kind: Kind, tensors: dict[str, torch.Tensor], metadata: di
     for key, value in metadata.items():
         if not isinstance(value, str):
             raise TypeError(f"store.write: metadata {key!r} must be a string, got {type(value).__name__}")
-    own = {"ta_torch_kind": kind.name, "format_version": kind.format_version, "dynamics": sim.DYNAMICS_VERSION}
+    own = {"ta_torch_kind": kind.name, "format_version": kind.format_version, "dynamics": ta_torch.sim.DYNAMICS_VERSION}
     for key, value in own.items():
         if key in metadata and metadata[key] != value:
             raise ValueError(f"store.write: metadata {key!r} is {metadata[key]!r}, but the store writes {value!r}")
@@ -400,7 +308,7 @@ def problem(header: Header, kind: Kind) -> Problem | None:
     if found != kind.name:
         return Problem(f"is a {found} file, not a {kind.name} file (ta_torch_kind {found!r}); point to the right "
                        "file", False)
-    for key, want in (("format_version", version), ("dynamics", sim.DYNAMICS_VERSION)):
+    for key, want in (("format_version", version), ("dynamics", ta_torch.sim.DYNAMICS_VERSION)):
         if key not in meta:
             return _lacks(key)
         if meta[key] != want:
@@ -521,7 +429,7 @@ class Reader:
         digest = hashlib.sha256()
         if enc is None:
             if out is None:
-                out = torch.empty(entry.shape, dtype=_CODE_DTYPES.get(entry.dtype, torch.uint8))
+                out = torch.empty(entry.shape, dtype=CODE_DTYPES.get(entry.dtype, torch.uint8))
             view = memoryview(out.view(-1).view(torch.uint8).numpy()) if out.numel() else memoryview(bytearray())
             data = self._pread(start, length, view)
             self._count(name, len(data), length)
@@ -543,7 +451,7 @@ class Reader:
                     yield data, compressed
 
             try:
-                out = _decode_planes(planes(), enc, out)
+                out = decode_planes(planes(), enc, out)
             except zlib.error as err:
                 at = start + sum(size for size, _ in enc.planes[:read[0]])
                 for size, _ in enc.planes[read[0]:]:  # hash the rest: a damaged file reads as one
@@ -580,193 +488,3 @@ def read(path: Path, kind: Kind, expected: dict[str, tuple[tuple[int, ...], torc
     """``read_header`` then ``read_tensors``."""
     header = read_header(path, kind)
     return header, read_tensors(header, kind, expected, finite)
-
-
-# -- the command line: list and prune ------------------------------------------------------------------------------
-
-
-class Entry(NamedTuple):
-    """One stored thing found by ``scan``: a file or an option-model directory.
-
-    ``state`` is ``current``, ``stale`` (can never be used again: ``prunable``), ``unusable`` (refused, but not
-    removed by prune: delete it by hand) or ``temporary``."""
-
-    path: Path
-    what: str
-    size: int
-    state: str
-    detail: str
-    prunable: bool
-
-
-def _kinds() -> dict[str, Kind]:
-    from ta_torch import checkpoint, library, option_model  # the owners of the kinds (they import this module)
-
-    return {k.name: k for k in (library.STORE_KIND, option_model.STORE_KIND, checkpoint.STORE_KIND)}
-
-
-def _kind_of(meta: dict, kinds: dict[str, Kind]) -> Kind | None:
-    if "ta_torch_kind" in meta:
-        return kinds.get(meta["ta_torch_kind"])
-    return next((k for k in kinds.values() if k.legacy_keys and all(key in meta for key in k.legacy_keys)), None)
-
-
-def _is_tmp(path: Path) -> bool:
-    return path.name.startswith(".") and path.name.endswith(TMP_SUFFIX) and path.is_file()
-
-
-def _tmp_entry(path: Path, now: float) -> Entry:
-    age = now - path.stat().st_mtime
-    old = age >= TMP_STALE_S
-    detail = (f"leftover of an interrupted write, {age / 3600:.1f} h old" if old
-              else f"modified {age:.0f} s ago: a write may be in progress, kept")
-    return Entry(path, "temporary file", path.stat().st_size, "temporary", detail, old)
-
-
-def _file_entry(path: Path, kinds: dict[str, Kind], fallback: Kind) -> tuple[Entry, Header | None]:
-    size = path.stat().st_size
-    try:
-        header = parse_header(path, fallback)
-    except StoreError as err:
-        return Entry(path, fallback.label, size, "unusable", str(err), False), None
-    kind = _kind_of(header.metadata, kinds)
-    if kind is None:
-        return Entry(path, "file", size, "unusable", "not a ta_torch file (no ta_torch_kind); kept", False), None
-    meta = header.metadata
-    detail = {"library": lambda: _library_detail(meta), "option_model": lambda: meta.get("context", "?"),
-              "checkpoint": lambda: f"key {meta.get('key', '?')}"}[kind.name]()
-    found = problem(header, kind)
-    if found is None:
-        return Entry(path, kind.label, size, "current", detail, False), header
-    return Entry(path, kind.label, size, "stale" if found.stale else "unusable", f"{detail}: {found.text}",
-                 found.stale), header
-
-
-def _library_detail(meta: dict) -> str:
-    try:
-        part, learner = json.loads(meta["partition"]), json.loads(meta["learner"])
-        return f"{part['n_u']}x{part['n_h']}x{part['n_v']} {learner.get('name', '?')}"
-    except (KeyError, TypeError, AttributeError, json.JSONDecodeError):
-        return "?"
-
-
-def _model_entry(directory: Path, kinds: dict[str, Kind], now: float) -> tuple[Entry, list[Entry]]:
-    """An option-model directory ``<library stem>.model-<hash>/`` and the temporary files inside it."""
-    from ta_torch.option_model import library_fingerprint
-
-    files = sorted(p for p in directory.iterdir() if p.suffix == ".safetensors" and p.is_file())
-    tmps = [_tmp_entry(p, now) for p in sorted(directory.iterdir()) if _is_tmp(p)]
-    size = sum(p.stat().st_size for p in files)
-    label = kinds["option_model"].label
-    contexts = ", ".join(p.stem for p in files) or "no tables"
-    library = directory.with_name(directory.name.split(".model-")[0] + ".safetensors")
-
-    def entry(state: str, why: str, prunable: bool) -> tuple[Entry, list[Entry]]:
-        return Entry(directory, label, size, state, f"{contexts}: {why}" if why else contexts, prunable), tmps
-
-    if not library.is_file():
-        return entry("stale", f"its library {library.name} is gone", True)
-    lib_entry, lib_header = _file_entry(library, kinds, kinds["library"])
-    if lib_entry.state == "stale":
-        return entry("stale", f"its library {library.name} is stale", True)
-    if lib_entry.state != "current" or lib_header is None:
-        return entry("unusable", f"its library {library.name} is unusable (prune removes this once it is deleted)",
-                     False)
-    fingerprint = library_fingerprint(lib_header)
-    usable, unreadable, stale = 0, 0, ""
-    for path in files:
-        model, header = _file_entry(path, kinds, kinds["option_model"])
-        if model.state == "current" and header.metadata.get("library") != fingerprint:
-            stale = stale or f"built from an earlier library than {library.name} as it is now"
-        elif model.state == "current":
-            usable += 1
-        elif model.state == "stale":
-            stale = stale or f"{path.name} {model.detail.split(': ', 1)[-1]}"
-        else:
-            unreadable += 1
-    if usable or not files:
-        return entry("current", f"built from {library.name} as it is now" if usable else "", False)
-    if unreadable:
-        return entry("unusable", "holds unreadable tables; delete it by hand", False)
-    return entry("stale", stale, True)
-
-
-def scan(libraries: Path, checkpoints: Path | None = None, now: float | None = None) -> list[Entry]:
-    """Every stored file and option-model directory in ``libraries`` and ``checkpoints``, judged."""
-    kinds, now = _kinds(), time.time() if now is None else now
-    entries = []
-    for directory, fallback in ((Path(libraries), kinds["library"]), (checkpoints, kinds["checkpoint"])):
-        if directory is None or not Path(directory).is_dir():
-            continue
-        for path in sorted(Path(directory).iterdir()):
-            if _is_tmp(path):
-                entries.append(_tmp_entry(path, now))
-            elif path.is_dir() and ".model-" in path.name:
-                model, tmps = _model_entry(path, kinds, now)
-                entries += [model, *tmps]
-            elif path.is_file() and path.suffix == ".safetensors":
-                entries.append(_file_entry(path, kinds, fallback)[0])
-    return entries
-
-
-def _mib(size: int) -> str:
-    return f"{size / 2**20:.2f} MiB"
-
-
-def _remove(entry: Entry) -> None:
-    if not entry.path.is_dir():
-        entry.path.unlink(missing_ok=True)
-        return
-    for path in entry.path.iterdir():
-        if path.suffix == ".safetensors" or _is_tmp(path):
-            path.unlink(missing_ok=True)
-    try:
-        entry.path.rmdir()
-    except OSError:  # it holds files the store did not write: they stay
-        pass
-
-
-def _name(entry: Entry) -> str:
-    return f"{entry.path}/" if entry.path.is_dir() else str(entry.path)
-
-
-def list_command(entries: list[Entry], out=sys.stdout) -> None:
-    for e in entries:
-        print(f"{e.state:9} {_name(e)}  {_mib(e.size)}  {e.what}: {e.detail}", file=out)
-    stale = sum(e.size for e in entries if e.prunable)
-    print(f"{len(entries)} entries, {_mib(sum(e.size for e in entries))}; {_mib(stale)} can be pruned "
-          "(python -m ta_torch.store prune)", file=out)
-
-
-def prune_command(entries: list[Entry], dry_run: bool, out=sys.stdout) -> int:
-    """Remove the prunable entries (or say what would go); returns the bytes freed."""
-    freed = 0
-    for e in entries:
-        if e.prunable:
-            print(f"{'would remove' if dry_run else 'removed'} {_name(e)} ({e.detail}), {_mib(e.size)}", file=out)
-            if not dry_run:
-                _remove(e)
-            freed += e.size
-    print(f"{'would free' if dry_run else 'freed'} {_mib(freed)}", file=out)
-    return freed
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m ta_torch.store", description=__doc__.split("\n")[0])
-    parser.add_argument("command", choices=["list", "prune"])
-    parser.add_argument("dir", nargs="?", default="outputs/libraries", help="option libraries and their models")
-    parser.add_argument("--checkpoints", default="outputs/checkpoints", help="checkpoints (default %(default)s)")
-    parser.add_argument("--dry-run", action="store_true", help="prune: say what would be removed, remove nothing")
-    args = parser.parse_args(argv)
-    entries = scan(Path(args.dir), Path(args.checkpoints))
-    if args.command == "list":
-        list_command(entries)
-    else:
-        prune_command(entries, args.dry_run)
-    return 0
-
-
-if __name__ == "__main__":  # run the imported module's main: its classes are the ones the kinds use, not __main__'s
-    import importlib
-
-    sys.exit(importlib.import_module("ta_torch.store").main())

@@ -22,6 +22,7 @@ import torch
 from libraries import random_sets
 from safetensors import safe_open
 
+import ta_torch.codec
 import ta_torch.io
 import ta_torch.library
 import ta_torch.store
@@ -88,7 +89,7 @@ def rewrite(path: Path, tensors: dict | None = None, **metadata) -> None:
         if value is None:
             old.pop(key)
         else:
-            blob, enc = ta_torch.store.encode({key: value})[key]
+            blob, enc = ta_torch.codec.encode({key: value})[key]
             old[key], encodings[key] = blob, enc.to_json()
     if "encodings" in meta:
         meta["encodings"] = json.dumps(encodings, sort_keys=True)

@@ -11,6 +11,7 @@ from libraries import small_library
 
 from ta_torch.abstract import AbstractDP
 from ta_torch.frames import TrackFrames
+from ta_torch.model_keys import decode_corners, decode_state, encode_state, entry_band, snap
 from ta_torch.option_model import (
     FAILED,
     FINISHED,
@@ -18,14 +19,9 @@ from ta_torch.option_model import (
     ContextModel,
     ModelSettings,
     OptionModelError,
-    decode_corners,
-    decode_state,
-    encode_state,
-    entry_band,
     going_on,
     model_dir,
     obtain_model,
-    snap,
     track_contexts,
 )
 from ta_torch.options import OptionExecutor

@@ -15,7 +15,7 @@ from ta_torch.domain import GridSpacing, OptionDomain
 from ta_torch.grid import interpolate
 from ta_torch.learners import QLearning, ValueIteration
 from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, greedy
-from ta_torch.option_model import entry_band
+from ta_torch.model_keys import entry_band
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS
 

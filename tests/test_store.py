@@ -1,5 +1,5 @@
 """Stored files (``ta_torch.store``): the round trip, every refusal and its message, checksums, the dynamics
-version, header-only reads, and the ``list`` / ``prune`` command.
+version, header-only reads, and the ``list`` / ``prune`` command (``ta_torch.inventory``).
 
 Libraries are built by hand the way ``tests/test_library.py`` builds them (random float32 tensors on a coarse
 grid, no learning). Every refusal also checks that the refused file is left exactly as it was.
@@ -24,17 +24,20 @@ import torch
 from test_library import LEARNER, PSEUDO, SPACING, make_library, table
 
 import ta_torch.sim
-from ta_torch import store
+from ta_torch import inventory, store
 from ta_torch.checkpoint import Checkpoint, CheckpointError
-from ta_torch.library import LibraryError, defining_metadata, library_name, load_library, read_header, save_library
-from ta_torch.option_model import (
-    ContextModel,
-    ModelSettings,
-    OptionModelError,
-    entry_band,
+from ta_torch.io import TMP_SUFFIX
+from ta_torch.library import (
+    LibraryError,
+    defining_metadata,
     library_fingerprint,
-    model_dir,
+    library_name,
+    load_library,
+    read_header,
+    save_library,
 )
+from ta_torch.model_keys import entry_band
+from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, model_dir
 from ta_torch.partition import Partition
 
 KIND = store.Kind("test", "7", "test file", "delete {path}", store.StoreError)
@@ -393,10 +396,10 @@ def libraries(tmp_path) -> dict[str, Path]:
     safetensors.torch.save_file({"S.q": table(current, "S.succ")}, str(paths["old library"]), metadata=old_meta)
     paths["foreign"] = d / "someone-else.safetensors"
     safetensors.torch.save_file({"x": torch.zeros(3)}, str(paths["foreign"]), metadata={"note": "not ours"})
-    paths["old tmp"] = d / f".{lib_path.name}.abc123{store.TMP_SUFFIX}"
+    paths["old tmp"] = d / f".{lib_path.name}.abc123{TMP_SUFFIX}"
     paths["old tmp"].write_bytes(b"x" * 1000)
-    os.utime(paths["old tmp"], (time.time() - 2 * store.TMP_STALE_S,) * 2)
-    paths["fresh tmp"] = d / f".{lib_path.name}.def456{store.TMP_SUFFIX}"
+    os.utime(paths["old tmp"], (time.time() - 2 * inventory.TMP_STALE_S,) * 2)
+    paths["fresh tmp"] = d / f".{lib_path.name}.def456{TMP_SUFFIX}"
     paths["fresh tmp"].write_bytes(b"being written")
     paths["checkpoints"] = tmp_path / "checkpoints"
     paths["checkpoint"] = paths["checkpoints"] / "flat-abc.safetensors"
@@ -415,16 +418,16 @@ def _tree(root: Path) -> dict[str, bytes]:
 
 def _run(*argv: str) -> str:
     out = io.StringIO()
-    entries = store.scan(Path(argv[1]), Path(argv[2]))
+    entries = inventory.scan(Path(argv[1]), Path(argv[2]))
     if argv[0] == "list":
-        store.list_command(entries, out)
+        inventory.list_command(entries, out)
     else:
-        store.prune_command(entries, "--dry-run" in argv, out)
+        inventory.prune_command(entries, "--dry-run" in argv, out)
     return out.getvalue()
 
 
 def test_list_judges_every_file(libraries):
-    entries = {e.path: e for e in store.scan(libraries["dir"], libraries["checkpoints"])}
+    entries = {e.path: e for e in inventory.scan(libraries["dir"], libraries["checkpoints"])}
     states = {name: entries[libraries[name]].state for name in (*PRUNED, *KEPT)}
     assert states == {"earlier model": "stale", "format-3 model": "stale", "orphan model": "stale",
                       "old library": "stale", "old tmp": "temporary", "library": "current", "model": "current",
@@ -437,7 +440,7 @@ def test_list_judges_every_file(libraries):
     text = _run("list", str(libraries["dir"]), str(libraries["checkpoints"]))
     assert re.search(rf"current +{re.escape(str(libraries['model']))}/  \d+\.\d\d MiB  option model: SF: built from",
                      text)
-    assert "can be pruned (python -m ta_torch.store prune)" in text
+    assert "can be pruned (python -m ta_torch.inventory prune)" in text
 
 
 def test_prune_dry_run_removes_nothing(libraries):
@@ -448,7 +451,7 @@ def test_prune_dry_run_removes_nothing(libraries):
 
 
 def test_prune_removes_only_what_can_never_be_used(libraries):
-    entries = store.scan(libraries["dir"], libraries["checkpoints"])
+    entries = inventory.scan(libraries["dir"], libraries["checkpoints"])
     expected = sum(e.size for e in entries if e.prunable)
     text = _run("prune", str(libraries["dir"]), str(libraries["checkpoints"]))
     assert text.count("removed") == len(PRUNED) and text.endswith(f"freed {expected / 2**20:.2f} MiB\n")
@@ -461,7 +464,7 @@ def test_prune_removes_only_what_can_never_be_used(libraries):
 
 
 def test_the_command_line(libraries):
-    cmd = [sys.executable, "-m", "ta_torch.store", "prune", str(libraries["dir"]), "--checkpoints",
+    cmd = [sys.executable, "-m", "ta_torch.inventory", "prune", str(libraries["dir"]), "--checkpoints",
            str(libraries["checkpoints"]), "--dry-run"]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(
         Path(__file__).parents[1])}).stdout

@@ -25,16 +25,8 @@ import torch
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
-from ta_torch.option_model import (
-    ContextModel,
-    ModelSettings,
-    OptionModelError,
-    decode_state,
-    first_of_each,
-    going_on,
-    snap,
-    tile_context,
-)
+from ta_torch.model_keys import decode_state, first_of_each, snap
+from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, going_on, tile_context
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
