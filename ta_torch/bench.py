@@ -178,7 +178,7 @@ def bench_algorithm1(n_cars: int, explore_steps: int, gen: torch.Generator, targ
     library of the default grid and ``partition``: the same tensors to gather, options that wander."""
     from ta_torch.abstract import AbstractQLearning
     from ta_torch.domain import GridSpacing
-    from ta_torch.options import random_library
+    from ta_torch.option_learning import random_library
     from ta_torch.partition import Partition
 
     track = standard_track("m4")
@@ -309,9 +309,11 @@ def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, rep
     """``OptionExecutor.act`` of ``n`` cars spread over m4 following random options, on random successor values at the
     SPEC grid's live nodes, against the same options as action costs."""
     from ta_torch.domain import GridSpacing, live_nodes
+    from ta_torch.executor import OptionExecutor
     from ta_torch.frames import TrackFrames
     from ta_torch.learners.value_iteration import BANNED, successor_rows
-    from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table
+    from ta_torch.option_tables import SuccessorPolicy, Table
+    from ta_torch.options import OptionLibrary, OptionSet
     from ta_torch.partition import Partition, PseudoReward
 
     spacing = GridSpacing()

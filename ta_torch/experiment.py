@@ -30,8 +30,9 @@ from ta_torch.evaluate import FlatController, drive, regret, speedup
 from ta_torch.io import atomic_write_json
 from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.memory import check_memory
+from ta_torch.option_learning import learn_library
 from ta_torch.option_model import model_dir, obtain_model, track_contexts
-from ta_torch.options import learn_library, track_kinds
+from ta_torch.options import track_kinds
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.sim import DYNAMICS_VERSION

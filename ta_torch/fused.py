@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from ta_torch.domain import KEEPS_SPEED_OR_SLOWS, SPEED_STEP, STRAIGHT_ON
-from ta_torch.learners.base import ACTION_PREFERENCE
+from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP
 from ta_torch.sim import COS_TABLE, HEADING_STEP, MAX_SPEED, N_HEADINGS, N_SPEEDS, SIN_TABLE, StepResult
 from ta_torch.track import EPS, HALF_WIDTH, TURN_CENTRE_Y, TURN_R_IN, TURN_R_OUT, TileRows
 
@@ -479,23 +479,21 @@ class FusedStep:
     tile table and its merged tables, which it reads in place (numpy views of the same memory)."""
 
     def __init__(self, executor):
-        from ta_torch.options import CAP
-
         merged = executor.merged
-        locator = merged._locator
+        locator = merged.locator
         self.n_tiles = executor.sim.n_tiles
-        self.poses = executor.frames._poses.contiguous().numpy()
+        self.poses = executor.frames.poses.contiguous().numpy()
         self._sim = TileRows(executor.sim.table).rows.numpy()  # (K + 1, 8): the simulator's tile constants
-        self.turn = executor._turn_code.contiguous().numpy()
-        exact = np.array([[float(p), n, s] for p, n, s in locator._exact], dtype=np.float64).reshape(-1, 3)
+        self.turn = executor.turn_code.contiguous().numpy()
+        exact = np.array([[float(p), n, s] for p, n, s in locator.exact], dtype=np.float64).reshape(-1, 3)
         # where a state lies on the merged grids: (low, spacing, columns, exact dimensions, node offsets)
-        self.locator = (locator.low.numpy(), locator.spacing.numpy(), locator._columns.numpy(), exact,
+        self.locator = (locator.low.numpy(), locator.spacing.numpy(), locator.columns.numpy(), exact,
                         merged.node_offset.numpy())
         self._merged = merged
         # the options' own tables are read on the first step: a stage that reads true costs only (the DP on its
         # stored option model) never holds them
         self._tables: tuple[np.ndarray, np.ndarray] | None = None
-        self._cap = np.float32(CAP)
+        self._cap = np.float32(DEFAULT_CAP)
 
     def _successors(self) -> tuple[np.ndarray, np.ndarray]:
         """The merged successor positions ``(M_S + M_L, 9)`` and values (flat), placed on first use."""

@@ -27,15 +27,8 @@ import torch
 
 from ta_torch import sim, store
 from ta_torch.domain import GridSpacing, live_nodes
-from ta_torch.options import (
-    TILE_KINDS,
-    ActionPolicy,
-    AirportsPolicy,
-    OptionLibrary,
-    OptionSet,
-    SuccessorPolicy,
-    Table,
-)
+from ta_torch.option_tables import ActionPolicy, AirportsPolicy, SuccessorPolicy, Table
+from ta_torch.options import TILE_KINDS, OptionLibrary, OptionSet
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS
 

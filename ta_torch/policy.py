@@ -18,7 +18,7 @@ from typing import NamedTuple
 import torch
 
 from ta_torch.errors import ConfigError, check_positive_int
-from ta_torch.options import OptionExecutor, run_options
+from ta_torch.executor import OptionExecutor, run_options
 
 
 @dataclass

@@ -22,9 +22,10 @@ from ta_torch.abstract import AbstractDP
 from ta_torch.config import CONF_DIR
 from ta_torch.domain import GridSpacing
 from ta_torch.evaluate import drive
+from ta_torch.learners.base import DEFAULT_CAP
 from ta_torch.library import load_library, read_metadata
 from ta_torch.option_model import CONTEXTS, build_tables
-from ta_torch.options import CAP, SuccessorPolicy
+from ta_torch.option_tables import SuccessorPolicy
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import HRLController
 from ta_torch.track import STANDARD_TRACKS, make_track
@@ -41,7 +42,7 @@ def transfer_tracks() -> dict[str, str]:
 def round_to(values: torch.Tensor, bits: int) -> None:
     """Round ``values`` in place to multiples of ``2**-bits``, leaving the cap (nodes that reach no terminal)."""
     step = 2.0 ** -bits
-    finite = values < CAP - 1
+    finite = values < DEFAULT_CAP - 1
     values[finite] = torch.round(values[finite] / step) * step
 
 

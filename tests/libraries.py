@@ -6,22 +6,23 @@ import functools
 
 import torch
 
-from ta_torch import options
+from ta_torch import option_learning
 from ta_torch.domain import GridSpacing
 from ta_torch.learners import ValueIteration
-from ta_torch.options import OptionLibrary, learn_library
+from ta_torch.option_learning import learn_library
+from ta_torch.options import OptionLibrary
 from ta_torch.partition import Partition, PseudoReward
 
 
 def random_sets(spacing: GridSpacing, partition: Partition, gen: torch.Generator, scale: float = 1.0) -> dict:
     """Option sets of random successor values and true costs in ``[0, scale)`` at the live nodes."""
-    return options.random_library(spacing, partition, gen, scale=scale).sets
+    return option_learning.random_library(spacing, partition, gen, scale=scale).sets
 
 
 def random_library(partition: Partition, seed: int = 0) -> OptionLibrary:
     """Random successor values and true costs on a coarse grid (0.25 m): shapes and plumbing, no learning."""
-    return options.random_library(GridSpacing(dx=0.25, dy=0.25), partition, torch.Generator().manual_seed(seed),
-                                  scale=1.0)
+    return option_learning.random_library(GridSpacing(dx=0.25, dy=0.25), partition,
+                                          torch.Generator().manual_seed(seed), scale=1.0)
 
 
 SMALL_SPACING = GridSpacing(dx=0.1, dy=0.1)  # 0.1 m divides a step of 0.4 m: straight paths stay on grid nodes

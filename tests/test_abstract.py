@@ -9,9 +9,9 @@ from reference_sim import replay_trajectory
 
 from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.evaluate import drive
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import tile_context
-from ta_torch.options import OptionExecutor
 from ta_torch.partition import Partition
 from ta_torch.policy import AbstractPolicy, HRLController
 from ta_torch.track import make_track

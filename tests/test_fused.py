@@ -13,8 +13,9 @@ from libraries import random_library, small_library
 from ta_torch import fused
 from ta_torch.abstract import AbstractQLearning
 from ta_torch.bench import sample_cars
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
-from ta_torch.options import OptionExecutor, interpolate_rows
+from ta_torch.option_tables import interpolate_rows
 from ta_torch.partition import Partition
 from ta_torch.track import random_track, standard_track
 
@@ -27,7 +28,7 @@ def _executors(library, track):
     with fused.disabled():
         plain = OptionExecutor(library, TrackFrames(track))
     compiled = OptionExecutor(library, TrackFrames(track))
-    assert plain._fused is None and compiled._fused is not None
+    assert plain.fused is None and compiled.fused is not None
     return plain, compiled
 
 
@@ -82,7 +83,7 @@ def test_fused_algorithm_one_learns_the_torch_paths_tables_bit_for_bit(settings)
                 result = learner.learn(track, library)
         runs.append(result)
     want, got = runs
-    assert want.policy.executor._fused is None and got.policy.executor._fused is not None
+    assert want.policy.executor.fused is None and got.policy.executor.fused is not None
     assert torch.equal(want.policy.completion, got.policy.completion)
     stats = [{k: v for k, v in r.stats.items() if k != "car_steps_per_s"} for r in runs]
     assert stats[0] == stats[1] and stats[0]["options"] > 0 and stats[0]["finishes"] > 0
@@ -124,7 +125,7 @@ def test_the_compiled_step_places_the_options_tables_only_when_it_steps():
     tables: the executor's compiled step places them on its first step, not when it is made."""
     library = random_library(Partition(2, 2, 1))
     executor = OptionExecutor(library, TrackFrames(TRACKS[0]))
-    assert executor._fused is not None and "succ" not in executor.merged._parts
+    assert executor.fused is not None and "succ" not in executor.merged._parts
     state, tile = sample_cars(TRACKS[0], 10, torch.Generator().manual_seed(5))
     executor.step(state, tile, torch.zeros(10, dtype=torch.long))
     assert "succ" in executor.merged._parts

@@ -17,9 +17,9 @@ from libraries import small_library, speed_library
 
 from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.evaluate import drive
+from ta_torch.executor import OptionExecutor, run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import ContextModel, ModelSettings, entry_band, going_on, snap
-from ta_torch.options import OptionExecutor, run_options
 from ta_torch.policy import HRLController
 from ta_torch.sim import start_states
 from ta_torch.track import make_track

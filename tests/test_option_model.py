@@ -10,6 +10,7 @@ import torch
 from libraries import small_library
 
 from ta_torch.abstract import AbstractDP
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.option_model import (
     FAILED,
@@ -28,7 +29,6 @@ from ta_torch.option_model import (
     snap,
     track_contexts,
 )
-from ta_torch.options import OptionExecutor
 from ta_torch.sim import TrackSim
 from ta_torch.track import make_track
 

@@ -14,15 +14,9 @@ from ta_torch.domain import GridSpacing, OptionDomain
 from ta_torch.learners import ValueIteration
 from ta_torch.learners.base import greedy
 from ta_torch.learners.value_iteration import value_iteration
-from ta_torch.options import (
-    AirportsPolicy,
-    OptionSet,
-    SuccessorPolicy,
-    Table,
-    band_positions,
-    coarse_actions,
-    learn_library,
-)
+from ta_torch.option_learning import band_positions, coarse_actions, learn_library
+from ta_torch.option_tables import AirportsPolicy, SuccessorPolicy, Table
+from ta_torch.options import OptionSet
 from ta_torch.partition import Airports, Partition, PartitionError, PseudoReward
 
 COARSE = GridSpacing(dx=0.125, dy=0.125)
@@ -173,13 +167,13 @@ def test_merged_tables_act_and_cost_as_each_sets_own_tables(read_first):
     """On a track of straights and turns, the executor reads both sets' tables in one gather each
     (``MergedTables``): the same actions and true costs, bit for bit, as each set's own tables, whether the tables
     were read into the merged buffers (``OptionLibrary.read``) or copied there after."""
-    from ta_torch import options
+    from ta_torch.executor import OptionExecutor
     from ta_torch.frames import TrackFrames
-    from ta_torch.options import MergedTables, OptionExecutor
+    from ta_torch.merged import MergedTables
+    from ta_torch.option_learning import random_library
     from ta_torch.track import standard_track
 
-    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1),
-                                     torch.Generator().manual_seed(5))
+    library = random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))
     track = standard_track("m2")
     if read_first:
         library.read()
@@ -205,14 +199,13 @@ def test_executor_step_is_sim_step_of_act(merged):
     """``OptionExecutor.step`` (stopped cars' look-ahead only where a chosen straight-on crashed) gives the states,
     tiles and flags of ``sim.step(state, tile, act(state, tile, goal))``, bit for bit, for cars of both tile types,
     a third of them stopped and some of those facing a wall: the path that chooses again is taken."""
-    from ta_torch import options
+    from ta_torch.executor import OptionExecutor
     from ta_torch.frames import TrackFrames, recode_action
-    from ta_torch.options import OptionExecutor
+    from ta_torch.option_learning import random_library
     from ta_torch.sim import STRAIGHT_ON
     from ta_torch.track import standard_track
 
-    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1),
-                                     torch.Generator().manual_seed(5))
+    library = random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))
     track = standard_track("m2")
     executor = OptionExecutor(library, TrackFrames(track))
     if not merged:
@@ -238,11 +231,11 @@ def test_executor_step_is_sim_step_of_act(merged):
 def test_successor_action_rows_match_every_nodes_successors():
     """``successor_action_rows`` (the held nodes' successors only) gives what every node's successors, the nodes not
     held set to the banned node, give: the cap row where the table holds no successor."""
-    from ta_torch import options
     from ta_torch.learners.value_iteration import successor_rows
-    from ta_torch.options import successor_action_rows
+    from ta_torch.option_learning import random_library
+    from ta_torch.option_tables import successor_action_rows
 
-    library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))
+    library = random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))
     for kind in ("S", "L"):
         grid, table = library.sets[kind].grid, library.sets[kind].policy.succ
         rows = table.row_of(grid.n_nodes + 1)
@@ -257,7 +250,7 @@ def test_successor_action_rows_match_every_nodes_successors():
 def test_flat_action_index_is_int32_only_where_every_position_fits():
     """The executor gathers successor values at int32 positions where the table's every flat position fits in one
     (half the bytes), and at int64 ones beyond: the same positions either way."""
-    from ta_torch.options import flat_action_index
+    from ta_torch.option_tables import flat_action_index
 
     rows = torch.tensor([[0, 3, 9], [9, 1, 2]])
     small = flat_action_index(rows, 10, 100)

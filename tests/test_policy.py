@@ -9,8 +9,8 @@ from libraries import random_library, small_library
 
 from ta_torch.abstract import AbstractDP
 from ta_torch.evaluate import drive
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
-from ta_torch.options import OptionExecutor
 from ta_torch.partition import Partition
 from ta_torch.policy import AbstractPolicy, HRLController
 from ta_torch.sim import TrackSim
@@ -80,7 +80,7 @@ def test_lookahead_scores_are_the_realised_steps_plus_the_values_beyond():
     its end: the same numbers. Depth 2 is never worse than what depth 1 predicts for the expanded options' ends."""
     from reference_sim import replay_trajectory
 
-    from ta_torch.options import run_options
+    from ta_torch.executor import run_options
     from ta_torch.policy import ControllerSettings, lookahead_scores
 
     track = make_track("SSLSRSS")

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 import torch
 
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
 from ta_torch.option_model import (
@@ -35,7 +36,7 @@ from ta_torch.option_model import (
     snap,
     tile_context,
 )
-from ta_torch.options import OptionExecutor, OptionLibrary
+from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
 from ta_torch.track import Track

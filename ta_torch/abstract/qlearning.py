@@ -38,9 +38,10 @@ import torch
 from ta_torch import fused
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.errors import check_rates
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
-from ta_torch.options import OptionExecutor, OptionLibrary
+from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import StepResult, start_states
 from ta_torch.track import Track
@@ -262,8 +263,8 @@ class _Run:
         self.buffers.record(*self.at_start(1))  # tile 0's one entry
         self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "batched_steps": 0}
         # the batched step compiled (ta_torch.fused) where the executor's is: the same numbers, bit for bit
-        self.fused = (fused.AlgorithmOne(self.executor._fused, library.partition, self.completion, self.counts,
-                                         learner) if self.executor._fused is not None else None)
+        self.fused = (fused.AlgorithmOne(self.executor.fused, library.partition, self.completion, self.counts,
+                                         learner) if self.executor.fused is not None else None)
         self.t0 = time.perf_counter()
 
     # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,), true costs (m, G)) --
@@ -360,7 +361,7 @@ class _Run:
 
     def _fused_step(self, cars: _Cars):
         """``_step`` compiled (``fused.AlgorithmOne``): the same results and table updates."""
-        state, tile, code = self.executor._fused.codes(cars.state, cars.tile, cars.goal)
+        state, tile, code = self.executor.fused.codes(cars.state, cars.tile, cars.goal)
         failed, going, new_cell, scores, costs, counts = self.fused.after_step(cars, code, state, tile)
         self._count(*counts, len(cars.tile))
         return StepResult(state, tile, code == 2, code == 3, code == 1), failed, going, new_cell, scores, costs

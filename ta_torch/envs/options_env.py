@@ -33,8 +33,9 @@ from gymnasium import spaces
 
 from ta_torch.envs.observe import EnvError, Observer, resolve_track
 from ta_torch.errors import check_positive_int
+from ta_torch.executor import OptionExecutor, run_options
 from ta_torch.frames import TrackFrames
-from ta_torch.options import OptionExecutor, OptionLibrary, run_options
+from ta_torch.options import OptionLibrary
 from ta_torch.track import Track
 
 TINY = {"dx": 0.25, "partition": (3, 1, 1)}  # what learn_tiny=True learns
@@ -64,7 +65,7 @@ def load_library_file(path: str | Path) -> OptionLibrary:
 def learn_tiny_library() -> OptionLibrary:
     from ta_torch.domain import GridSpacing
     from ta_torch.learners import ValueIteration
-    from ta_torch.options import learn_library
+    from ta_torch.option_learning import learn_library
     from ta_torch.partition import Partition, PseudoReward
 
     return learn_library(GridSpacing(TINY["dx"], TINY["dx"]), Partition(*TINY["partition"]), PseudoReward(),
