@@ -20,9 +20,9 @@ KINDS = ("S", "L")  # the merged numbering's order, straight then turn (``option
 
 class MergedTables:
     """Both option sets of a library in one numbering, so that a batch of cars on straights and turns reads each
-    table in one gather (``OptionExecutor``): the nodes of "S" then those of "L" (``node_offset``), and the rows of
-    each set's padded table (its cap row included) likewise, in one buffer that the sets' ``Table`` objects hold
-    too (no copy where placed before they are read, ``OptionLibrary.read``). The same numbers and the same
+    table in one gather (``executor.OptionExecutor``): the nodes of "S" then those of "L" (``node_offset``), and the
+    rows of each set's padded table (its cap row included) likewise, in one buffer that the sets' ``Table`` objects hold
+    too (no copy where placed before they are read, ``options.OptionLibrary.read``). The same numbers and the same
     arithmetic as each set's own tables, bit for bit; only where both sets act on successor values over grids that
     differ in size alone (``supports``).
 
@@ -75,7 +75,7 @@ class MergedTables:
     @property
     def action_index(self) -> torch.Tensor:
         """``(M_S + M_L, 9)``: the flat position of the successor row of every node and action in the merged
-        successor values (``_SuccessorTable``, ``flat_action_index``)."""
+        successor values (``option_tables._SuccessorTable``, ``flat_action_index``)."""
         if self._action_index is None:
             straight, turn = self.sets["S"], self.sets["L"]
             m, r = straight.grid.n_nodes, straight.policy.succ.shape[0] + 1
@@ -101,11 +101,11 @@ class MergedTables:
         return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
-        """``(N, 9)`` interpolated action costs of goals ``goal (N,)`` (``_SuccessorTable.costs``)."""
+        """``(N, 9)`` interpolated action costs of goals ``goal (N,)`` (``option_tables._SuccessorTable.costs``)."""
         return successor_costs(self.part("succ"), self.action_index, corners, goal)
 
     def true_costs(self, corners: Corners) -> torch.Tensor:
-        """``(N, G)`` every option's true cost (``OptionSet.true_costs_all_goals``)."""
+        """``(N, G)`` every option's true cost (``options.OptionSet.true_costs_all_goals``)."""
         rows = self.part("v_true").index_select(0, self.true_rows.index_select(0, corners.index.reshape(-1)))
         return interpolate_rows(rows, corners.weight)
 

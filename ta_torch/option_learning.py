@@ -39,7 +39,8 @@ def coarse_actions(grid: UniformGrid, succ: torch.Tensor, live: torch.Tensor, ch
     out = torch.zeros(m, g, dtype=torch.uint8)
     for start in range(0, m, chunk):  # a loop over chunks of nodes (memory), batched within
         r = rows[start:start + chunk]
-        q = ext.index_select(0, r.reshape(-1)).add_(1.0).clamp_(max=DEFAULT_CAP).view(len(r), N_ACTIONS, g).permute(0, 2, 1)
+        q = ext.index_select(0, r.reshape(-1)).add_(1.0).clamp_(max=DEFAULT_CAP)
+        q = q.view(len(r), N_ACTIONS, g).permute(0, 2, 1)
         out[start:start + chunk] = greedy(q.reshape(-1, N_ACTIONS), speed[start:start + chunk].repeat_interleave(g)
                                           ).view(len(r), g).to(torch.uint8)
     return out

@@ -93,7 +93,7 @@ class OptionSet:
 class OptionLibrary:
     """Both option sets and what defines them (checked against every run that loads them).
 
-    ``fingerprint``: set when the library was read from or written to a file (``option_model.library_fingerprint``
+    ``fingerprint``: set when the library was read from or written to a file (``library.library_fingerprint``
     then needs no tensor).
     """
 

@@ -80,7 +80,7 @@ class Decisions(NamedTuple):
 def lookahead_scores(policy: AbstractPolicy, state: torch.Tensor, tile: torch.Tensor, depth: int, expand: int,
                      slack: int, step_limit: int, failure_cost: float) -> torch.Tensor:
     """``(N, G)``: every option's cost to the finish from cars at tile entries, found by running the options on the
-    track (``options.run_options``) ``depth`` tiles ahead and reading the learned values beyond.
+    track (``executor.run_options``) ``depth`` tiles ahead and reading the learned values beyond.
 
     Depth 1: ``Q(s, g) = steps_g(s) + min_g' [V_g'(s'_g) + C(k + 1, c'_g, g')]``, with ``s'_g`` where option ``g``
     really ends from ``s`` (0 past the finish, ``failure_cost`` when it is cut off ``slack`` steps after its true

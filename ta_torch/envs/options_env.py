@@ -1,7 +1,7 @@
 """``ta_torch/RacecarOptions-v0``: the abstract MDP (SPEC section 5) as a Gymnasium environment.
 
 An action is a goal cell ``g``: the step runs option ``g`` of the loaded option library for the car's tile type
-(``options.run_options``, greedy on the option's values, in the option frame's numbering: a right turn's cells are
+(``executor.run_options``, greedy on the option's values, in the option frame's numbering: a right turn's cells are
 mirrored) until the car leaves the tile, crosses the finish line, or is cut off after ``option_step_limit`` steps.
 The reward is minus the car steps it took. ``terminated`` is True when the car finished; ``truncated`` when the
 episode has taken ``max_episode_steps`` car steps. Algorithm 1 (``ta_torch.abstract``) is one agent of this MDP;
