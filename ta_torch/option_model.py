@@ -37,6 +37,7 @@ from pathlib import Path
 import torch
 
 import ta_torch.sim
+from ta_torch.executor import OptionExecutor, OptionRun, run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import map_workers, single_threaded_ops
 from ta_torch.library import library_fingerprint
@@ -49,7 +50,7 @@ from ta_torch.model_keys import (
     entry_band,
     first_of_each,
 )
-from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
+from ta_torch.options import OptionLibrary
 from ta_torch.sim import SPEED_STEP, STRAIGHT_ON
 from ta_torch.store import Kind, StoreError, read_header, read_tensors, write
 from ta_torch.track import exit_frame, make_track, tile_margin

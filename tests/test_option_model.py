@@ -10,6 +10,7 @@ import torch
 from libraries import small_library
 
 from ta_torch.abstract import AbstractDP
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.model_keys import decode_corners, decode_state, encode_state, entry_band, snap
 from ta_torch.option_model import (
@@ -24,7 +25,6 @@ from ta_torch.option_model import (
     obtain_model,
     track_contexts,
 )
-from ta_torch.options import OptionExecutor
 from ta_torch.sim import TrackSim
 from ta_torch.track import make_track
 

@@ -1,7 +1,7 @@
 """``ta_torch/RacecarOptions-v0``: the abstract MDP (SPEC section 5) as a Gymnasium environment.
 
 An action is a goal cell ``g``: the step runs option ``g`` of the loaded option library for the car's tile type
-(``options.run_options``, greedy on the option's values, in the option frame's numbering: a right turn's cells are
+(``executor.run_options``, greedy on the option's values, in the option frame's numbering: a right turn's cells are
 mirrored) until the car leaves the tile, crosses the finish line, or is cut off after ``option_step_limit`` steps.
 The reward is minus the car steps it took. ``terminated`` is True when the car finished; ``truncated`` when the
 episode has taken ``max_episode_steps`` car steps. Algorithm 1 (``ta_torch.abstract``) is one agent of this MDP;
@@ -33,8 +33,9 @@ from gymnasium import spaces
 
 from ta_torch.envs.observe import EnvError, Observer, resolve_track
 from ta_torch.errors import check_positive_int
+from ta_torch.executor import OptionExecutor, run_options
 from ta_torch.frames import TrackFrames
-from ta_torch.options import OptionExecutor, OptionLibrary, run_options
+from ta_torch.options import OptionLibrary
 from ta_torch.track import Track
 
 TINY = {"dx": 0.25, "partition": (3, 1, 1)}  # what learn_tiny=True learns
@@ -64,7 +65,7 @@ def load_library_file(path: str | Path) -> OptionLibrary:
 def learn_tiny_library() -> OptionLibrary:
     from ta_torch.domain import GridSpacing
     from ta_torch.learners import ValueIteration
-    from ta_torch.options import learn_library
+    from ta_torch.option_learning import learn_library
     from ta_torch.partition import Partition, PseudoReward
 
     return learn_library(GridSpacing(TINY["dx"], TINY["dx"]), Partition(*TINY["partition"]), PseudoReward(),
