@@ -134,10 +134,10 @@ def _compressed(tensors: dict[str, torch.Tensor]) -> list[str]:
 
 def save_library(library: OptionLibrary, path: Path, workers: int = 1) -> None:
     """Write the library (its value tables compressed, on ``workers`` threads) and set its ``fingerprint`` from the
-    file written."""
+    file written, and its ``path``."""
     tensors = library_tensors(library)
     write(Path(path), STORE_KIND, tensors, library_metadata(library), compress=_compressed(tensors), workers=workers)
-    library.fingerprint = library_fingerprint(read_header(path))
+    library.fingerprint, library.path = library_fingerprint(read_header(path)), Path(path)
 
 
 def read_metadata(path: Path) -> dict:
@@ -226,7 +226,7 @@ def load_library(path: Path, spacing: GridSpacing, partition: Partition, pseudo:
             policy = AirportsPolicy(grid, table(f"{kind}.fine", fine_nodes, (g,)),
                                     table(f"{kind}.coarse", nodes, (partition.coarse().n_cells,)), parent)
         sets[kind] = OptionSet(kind, grid, policy, table(f"{kind}.v_true", nodes, (g,)))
-    library = OptionLibrary(spacing, partition, pseudo, learner, sets, stats, library_fingerprint(header))
+    library = OptionLibrary(spacing, partition, pseudo, learner, sets, stats, library_fingerprint(header), path)
     if not lazy:
         for opts in sets.values():
             for t in opts.tables().values():

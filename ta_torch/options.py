@@ -12,6 +12,7 @@ What a set stores and the forms greedy execution reads (successor values, airpor
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import torch
 
@@ -94,7 +95,7 @@ class OptionLibrary:
     """Both option sets and what defines them (checked against every run that loads them).
 
     ``fingerprint``: set when the library was read from or written to a file (``library.library_fingerprint``
-    then needs no tensor).
+    then needs no tensor); ``path``: that file (the option model of the DP is kept beside it).
     """
 
     spacing: GridSpacing
@@ -104,6 +105,7 @@ class OptionLibrary:
     sets: dict[str, OptionSet]
     stats: dict = field(default_factory=dict)
     fingerprint: str | None = None
+    path: Path | None = field(default=None, compare=False)
     _merged: MergedTables | None = field(default=None, repr=False, compare=False)
 
     def merged(self) -> MergedTables:
