@@ -36,7 +36,7 @@ class TrackFrames:
         finish_index = round(track.finish.heading / HEADING_STEP)
         self.heading_index = torch.cat([track.heading_index(), torch.tensor([finish_index])]).to(torch.float64)
         t = self.table  # the pose of every tile in one matrix: one gather a batch (``_pose``)
-        self._poses = torch.stack([t.ox, t.oy, t.cos, t.sin, t.mirror, self.heading_index], dim=1)
+        self.poses = torch.stack([t.ox, t.oy, t.cos, t.sin, t.mirror, self.heading_index], dim=1)
 
     def mirror(self, tile: torch.Tensor) -> torch.Tensor:
         return self.table.mirror.index_select(0, tile)
@@ -47,7 +47,7 @@ class TrackFrames:
     def _pose(self, tile: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """``(ox, oy, cos, sin, mirror, entry heading index)`` of each car's tile, each ``(N,)``: one ``index_select``
         of rows (not advanced indexing: eager CPU advanced indexing is some 30x slower here)."""
-        return self._poses.index_select(0, tile).unbind(1)
+        return self.poses.index_select(0, tile).unbind(1)
 
     def to_local(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         """World states ``(N, 4)`` of cars in tiles ``(N,)`` -> option-frame states ``(N, 4)``."""

@@ -208,10 +208,10 @@ class PlanarLocator:
         size = sizes.to(torch.float64)
         strides = per_query_strides(sizes)
         # per shape (a column each): the last node and the last cell's low node of x and y, and their strides
-        self._columns = torch.cat([size[:, :2] - 1, torch.clamp(size[:, :2] - 2, min=0), strides[:, :2]], dim=1).t()
-        self._columns = self._columns.contiguous()
+        self.columns = torch.cat([size[:, :2] - 1, torch.clamp(size[:, :2] - 2, min=0), strides[:, :2]], dim=1).t()
+        self.columns = self.columns.contiguous()
         # the exact dimensions: (periodic, node count, stride), the same for every shape
-        self._exact = [(bool(p), float(n), float(st)) for p, n, st in zip(periodic[2:], size[0, 2:], strides[0, 2:])]
+        self.exact = [(bool(p), float(n), float(st)) for p, n, st in zip(periodic[2:], size[0, 2:], strides[0, 2:])]
 
     @staticmethod
     def supports(sizes: torch.Tensor, periodic: Sequence[bool], exact: Sequence[bool]) -> bool:
@@ -224,7 +224,7 @@ class PlanarLocator:
         Column by column on ``(N,)`` vectors, each operation a plain pass over contiguous memory (broadcasts over
         ``(N, 2, 2)`` blocks took some 3x longer here)."""
         t = ((coords - self.low) / self.spacing).t()  # (d, N)
-        last_x, last_y, low_x, low_y, stride_x, stride_y = self._columns.index_select(1, shape)
+        last_x, last_y, low_x, low_y, stride_x, stride_y = self.columns.index_select(1, shape)
         tx = torch.minimum(t[0].clamp(min=0), last_x)
         ty = torch.minimum(t[1].clamp(min=0), last_y)
         ix = torch.minimum(torch.floor(tx), low_x)
@@ -233,7 +233,7 @@ class PlanarLocator:
         x0, x1 = ix * stride_x, torch.minimum(ix + 1, last_x) * stride_x
         y0, y1 = iy * stride_y, torch.minimum(iy + 1, last_y) * stride_y
         base = None  # the exact dimensions' nodes: each coordinate's nearest, wrapped where periodic, else clamped
-        for k, (periodic, n, stride) in enumerate(self._exact):  # a loop over dimensions
+        for k, (periodic, n, stride) in enumerate(self.exact):  # a loop over dimensions
             near = torch.round(t[2 + k])
             # wrapped by floor: exact on whole numbers (the same as torch.remainder, in fewer cycles)
             near = near - n * torch.floor(near / n) if periodic else near.clamp_(0, n - 1)

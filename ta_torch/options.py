@@ -493,7 +493,7 @@ class MergedTables:
         self.size = torch.tensor([straight.grid.size, turn.grid.size])
         self.node_offset = torch.tensor([0, straight.grid.n_nodes])
         g = self.grid  # the tile grids' pattern: (x, y) interpolated, heading and velocity exact
-        self._locator = PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
+        self.locator = PlanarLocator(g.low, g.spacing, self.size, g.periodic, g.exact)
         self.n_goals = straight.n_goals
         self._parts: dict[str, torch.Tensor] = {}
         self._action_index: torch.Tensor | None = None
@@ -550,7 +550,7 @@ class MergedTables:
     def locate(self, local: torch.Tensor, turn: torch.Tensor) -> Corners:
         """Corners ``(N, C)`` in the merged node numbering of option-frame states ``(N, 4)`` on tiles of type
         ``turn (N,)`` (long, 1 for "L")."""
-        corners = self._locator(local, turn)
+        corners = self.locator(local, turn)
         return Corners(corners.index.add_(self.node_offset.index_select(0, turn)[:, None]), corners.weight)
 
     def action_costs(self, corners: Corners, goal: torch.Tensor) -> torch.Tensor:
@@ -571,11 +571,11 @@ class OptionExecutor:
         self.frames = frames
         self.sim = TrackSim(frames.track)
         self.kind_of_tile = frames.is_turn(torch.arange(frames.track.n_tiles))  # True -> "L" set
-        self._turn_code = self.kind_of_tile.long()
+        self.turn_code = self.kind_of_tile.long()
         both = bool(self.kind_of_tile.any()) and not bool(self.kind_of_tile.all())
         # a track of both tile types reads both sets' tables in one gather each (bit for bit the same numbers)
         self.merged = library.merged() if both and MergedTables.supports(library.sets) else None
-        self._fused = fused.FusedStep(self) if self.merged is not None and fused.available() else None
+        self.fused = fused.FusedStep(self) if self.merged is not None and fused.available() else None
 
     def _by_kind(self, tile: torch.Tensor):
         """``(option set, index of its cars or None for all)`` for each tile type present."""
@@ -591,7 +591,7 @@ class OptionExecutor:
         """``(N, G)`` true cost ``V_g(f_k(s))`` of every option at cars' states."""
         local = self.frames.to_local(state, tile)
         if self.merged is not None:
-            return self.merged.true_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)))
+            return self.merged.true_costs(self.merged.locate(local, self.turn_code.index_select(0, tile)))
         out = torch.empty(state.shape[0], self.library.n_goals, dtype=torch.float32)
         for opts, idx in self._by_kind(tile):
             values = opts.true_costs_all_goals(local if idx is None else local.index_select(0, idx))
@@ -614,8 +614,8 @@ class OptionExecutor:
         straight on were safe, and the stopped cars that chose it and crashed choose again without it, from the
         same action costs, and step again (the look-ahead would have said exactly that; any other choice is the
         same with or without it). Fused into one compiled loop over cars where it can be (``ta_torch.fused``)."""
-        if self._fused is not None:
-            return self._fused(state, tile, goal)
+        if self.fused is not None:
+            return self.fused(state, tile, goal)
         local = self.frames.to_local(state, tile)
         costs, mirror = self.action_costs(local, tile, goal), self.frames.mirror(tile)
         action = recode_action(greedy(costs, local[:, 3]), mirror)
@@ -633,7 +633,7 @@ class OptionExecutor:
         """``(N, 9)`` interpolated option-frame action costs of cars at option-frame states ``local (N, 4)`` in
         tiles ``(N,)`` following options ``goal (N,)`` (``OptionSet.greedy_actions`` is greedy on them)."""
         if self.merged is not None:
-            return self.merged.action_costs(self.merged.locate(local, self._turn_code.index_select(0, tile)), goal)
+            return self.merged.action_costs(self.merged.locate(local, self.turn_code.index_select(0, tile)), goal)
         out = None
         for opts, idx in self._by_kind(tile):
             if idx is None:
