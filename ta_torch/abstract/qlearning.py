@@ -35,33 +35,15 @@ from dataclasses import asdict, dataclass
 
 import torch
 
-from ta_torch import fused
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
+from ta_torch.abstract.steps import Cars, Steps, make_steps, option_scores
 from ta_torch.errors import check_rates
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.policy import AbstractPolicy
-from ta_torch.sim import StepResult, start_states
+from ta_torch.sim import start_states
 from ta_torch.track import Track
-
-
-def update_means_(values: torch.Tensor, counts: torch.Tensor, entry: torch.Tensor, target: torch.Tensor,
-                  alpha: float) -> None:
-    """One batched Algorithm 1 update, in place, over flat tables ``values, counts (E,)``.
-
-    The cars' ``target (N,)`` at entries ``entry (N,)`` (repeated entries allowed) are reduced per distinct entry
-    to their mean ``m`` and number ``h``; the entry moves by ``max(alpha, h / (n + h)) * (m - value)`` where ``n`` is
-    its earlier count: the exact running mean while ``1 / n`` exceeds ``alpha``.
-    """
-    unique, inverse = torch.unique(entry, return_inverse=True)
-    hits = torch.zeros(len(unique), dtype=values.dtype).index_add_(0, inverse, torch.ones_like(target))
-    mean = torch.zeros(len(unique), dtype=values.dtype).index_add_(0, inverse, target) / hits
-    before = counts.index_select(0, unique)
-    step = torch.clamp(hits / (before + hits), min=alpha)
-    old = values.index_select(0, unique)
-    values.index_copy_(0, unique, old + step * (mean - old))  # distinct indices: a plain write
-    counts.index_copy_(0, unique, before + hits)
 
 
 class EntryBuffers:
@@ -82,12 +64,7 @@ class EntryBuffers:
     def record(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor, costs: torch.Tensor) -> None:
         """Keep entries ``(N, 4), (N,), (N,)`` and their true costs ``(N, G)`` in their (tile, cell)'s free slots.
         Cars entering one (tile, cell) in the same step take consecutive free slots by their rank (a stable sort);
-        the ones beyond the last slot are dropped."""
-        if fused.available():
-            fused.record_entries(self.state.view(-1, 4).numpy(), self.costs.view(-1, self.n_goals).numpy(),
-                                 self.filled.view(-1).numpy(), state.contiguous().numpy(), tile.contiguous().numpy(),
-                                 cell.contiguous().numpy(), costs.contiguous().numpy(), self.n_cells, self.size)
-            return
+        the ones beyond the last slot are dropped (the torch path; the compiled path: ``fused.AlgorithmOne``)."""
         group = tile * self.n_cells + cell
         order = torch.argsort(group, stable=True)
         group = group.index_select(0, order)
@@ -128,23 +105,6 @@ class EntryBuffers:
     def front(self) -> int:
         """The last tile with a recorded entry."""
         return int((self.filled.sum(1) > 0).nonzero().max())
-
-
-@dataclass
-class _Cars:
-    """A batch of cars, each in an option: states ``(n, 4)``, and ``(n,)`` tiles, entry cells, options, option
-    step limits and the steps taken in the current option and since the car's restart."""
-
-    state: torch.Tensor
-    tile: torch.Tensor
-    cell: torch.Tensor
-    goal: torch.Tensor
-    limit: torch.Tensor
-    option_age: torch.Tensor
-    lap_age: torch.Tensor
-
-    def take(self, idx: torch.Tensor) -> _Cars:
-        return _Cars(*(getattr(self, f).index_select(0, idx) for f in self.__dataclass_fields__))
 
 
 @dataclass
@@ -205,8 +165,8 @@ class AbstractQLearning:
     threads: int | None = 1
 
     def __post_init__(self):
-        check_settings(self, ("n_cars", "explore_cars", "explore_window", "min_entries", "samples_per_cell", "option_step_limit", "stuck_slack",
-                              "lap_step_limit"))
+        check_settings(self, ("n_cars", "explore_cars", "explore_window", "min_entries", "samples_per_cell",
+                              "option_step_limit", "stuck_slack", "lap_step_limit"))
         for key in ("explore_steps", "lap_steps"):
             value = getattr(self, key)
             if not isinstance(value, int) or isinstance(value, bool) or value < 0:
@@ -259,12 +219,17 @@ class _Run:
         self.buffers = EntryBuffers(track.n_tiles, library.partition.n_cells, learner.samples_per_cell, library.n_goals)
         start, tile = start_states(track, 1)
         self.start_costs = self.executor.true_costs(start, tile)  # (1, G): every restart at the start reads them
-        self.buffers.record(*self.at_start(1))  # tile 0's one entry
+        # the batched steps, on the compiled path (numba) where the executor's step is compiled, else in torch: the
+        # same numbers and draws, bit for bit; chosen here, once
+        self.steps: Steps = make_steps(self.executor, library.partition, self.completion, self.counts, learner)
+        self.steps.record_entries(self.buffers, *self.at_start(1))  # tile 0's one entry
         self.stats = {"finishes": 0, "options": 0, "failed_options": 0, "car_steps": 0, "batched_steps": 0}
-        # the batched step compiled (ta_torch.fused) where the executor's is: the same numbers, bit for bit
-        self.fused = (fused.AlgorithmOne(self.executor._fused, library.partition, self.completion, self.counts,
-                                         learner) if self.executor._fused is not None else None)
         self.t0 = time.perf_counter()
+
+    @property
+    def fused(self):
+        """The compiled batched step (``fused.AlgorithmOne``) where this run is on the compiled path, else None."""
+        return self.steps.fused
 
     # -- where cars (re)start: (state (m, 4), tile (m,), cell (m,), true costs (m, G)) --
 
@@ -276,35 +241,19 @@ class _Run:
         """At the start (``start_share``), else at a recorded entry of the ``explore_window`` tiles before the
         exploration front (the last tile reached), so that the front moves on at the speed of a car."""
         low = max(0, self.buffers.front() - self.learner.explore_window + 1)
-        if self.fused is not None:  # the same draws, the same entries
-            draw = torch.randint(0, self.buffers.in_use(low), (m,), generator=self.gen)
-            at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
-            return self.fused.sample_entries(self.buffers, low, draw, at_start, start_states(self.track, 1)[0][0],
-                                             self.start_costs[0])
-        fresh = self.at_start(m)
-        recorded = self.buffers.sample(m, self.gen, low)
-        at_start = torch.rand(m, generator=self.gen) < self.learner.start_share
-        return (torch.where(at_start[:, None], fresh[0], recorded[0]),
-                *(torch.where(at_start, a, b) for a, b in zip(fresh[1:3], recorded[1:3])),
-                torch.where(at_start[:, None], fresh[3], recorded[3]))
+        return self.steps.sample_entries(self.buffers, low, m, self.gen, self.at_start)
 
     # -- options --
 
     def _scores(self, state, tile, cell, costs=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``V_g(s) + C(k, c, g)`` and ``V_g(s)`` of every option for cars at ``state`` entering ``tile`` through
         ``cell``, each ``(M, G)`` (``costs``: the true costs ``V_g(s)`` where known already)."""
-        if costs is None:
-            costs = self.executor.true_costs(state, tile)
-        n_goals = self.sizes[2]
-        return costs + self.completion.view(-1, n_goals).index_select(0, tile * self.sizes[1] + cell), costs
+        return option_scores(self.executor, self.completion, state, tile, cell, costs)
 
     def _limit(self, costs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        """The step at which option ``goal`` is cut off: ``stuck_slack`` steps after its true cost, at most the limit."""
-        lrn = self.learner
-        if self.fused is not None:
-            return self.fused.limits(costs, goal)
-        expected = costs.gather(1, goal[:, None])[:, 0].clamp(max=lrn.option_step_limit)
-        return (expected.ceil() + lrn.stuck_slack).clamp(max=lrn.option_step_limit).long()
+        """The step at which option ``goal`` is cut off: ``stuck_slack`` steps after its true cost, at most the
+        limit."""
+        return self.steps.limits(costs, goal)
 
     def _choose(self, scores: torch.Tensor, costs: torch.Tensor, epsilon: float) -> torch.Tensor:
         """Epsilon-greedy options ``(M,)``; exploration is uniform over the options that can finish in time: an
@@ -312,58 +261,21 @@ class _Run:
         where there is none)."""
         explore = (torch.rand(len(scores), generator=self.gen) < epsilon).nonzero().flatten()
         pick = torch.rand(len(explore), generator=self.gen)
-        if self.fused is not None:
-            return self.fused.choose(scores, costs, explore, pick)
-        goal = scores.min(1).indices  # argmin's first minimum, faster
-        if len(explore):
-            allowed = costs.index_select(0, explore) < self.learner.option_step_limit
-            rank = (pick.double() * allowed.sum(1)).floor().long()  # float64: below n for every u < 1
-            nth = allowed & (allowed.cumsum(1) - 1 == rank[:, None])
-            goal.index_copy_(0, explore, nth.to(torch.uint8).argmax(1))  # distinct cars; none allowed: option 0
-        return goal
+        return self.steps.choose(scores, costs, explore, pick)
 
-    def restart(self, state, tile, cell, costs, epsilon: float) -> _Cars:
+    def restart(self, state, tile, cell, costs, epsilon: float) -> Cars:
         scores, costs = self._scores(state, tile, cell, costs)
         goal = self._choose(scores, costs, epsilon)
         zeros = torch.zeros(len(tile), dtype=torch.long)
-        return _Cars(state, tile, cell, goal, self._limit(costs, goal), zeros, zeros.clone())
+        return Cars(state, tile, cell, goal, self._limit(costs, goal), zeros, zeros.clone())
 
-    def _step(self, cars: _Cars):
-        """One batched step of ``cars``; updates the completion values of the options that ended. Returns the step's
-        result, the cars entering their next tile (``going``), their cells there and their scores and costs."""
-        lrn, (_, n_cells, n_goals) = self.learner, self.sizes
-        ex = self.executor
-        if self.fused is not None:
-            return self._fused_step(cars)
-        out = ex.step(cars.state, cars.tile, cars.goal)
-        cars.option_age += 1
-        cars.lap_age += 1
-        failed = ~(out.advanced | out.finished) & ((cars.option_age >= cars.limit) |
-                                                   (cars.lap_age >= lrn.lap_step_limit))
-        ended = (out.advanced | out.finished | failed).nonzero().flatten()
-        going = out.advanced.nonzero().flatten()
-        entered = out.state.index_select(0, going)
-        new_cell = ex.exit_cell(entered, cars.tile.index_select(0, going))
-        next_tile = out.tile.index_select(0, going)
-        scores, costs = self._scores(entered, next_tile, new_cell)
-        if len(ended):
-            known = self.counts.view(-1, n_goals).index_select(0, next_tile * n_cells + new_cell) > 0
-            target = torch.zeros(len(cars.tile), dtype=torch.float32)
-            target[going] = scores.masked_fill(~known, float("inf")).amin(1)
-            target = torch.where(failed, lrn.failure_cost, target).index_select(0, ended)
-            informed = torch.isfinite(target)
-            entry = (cars.tile.index_select(0, ended) * n_cells + cars.cell.index_select(0, ended)) * n_goals
-            entry = entry + cars.goal.index_select(0, ended)
-            update_means_(self.completion.view(-1), self.counts, entry[informed], target[informed], lrn.alpha)
-        self._count(int(out.finished.sum()), int(failed.sum()), len(ended), len(cars.tile))
-        return out, failed, going, new_cell, scores, costs
-
-    def _fused_step(self, cars: _Cars):
-        """``_step`` compiled (``fused.AlgorithmOne``): the same results and table updates."""
-        state, tile, code = self.executor._fused.codes(cars.state, cars.tile, cars.goal)
-        failed, going, new_cell, scores, costs, counts = self.fused.after_step(cars, code, state, tile)
+    def _step(self, cars: Cars):
+        """One batched step of ``cars`` (``Steps.step``); updates the completion values of the options that ended
+        and the counters. Returns the step's result, the cars entering their next tile (``going``), their cells there
+        and their scores and costs."""
+        out, failed, going, new_cell, scores, costs, counts = self.steps.step(cars)
         self._count(*counts, len(cars.tile))
-        return StepResult(state, tile, code == 2, code == 3, code == 1), failed, going, new_cell, scores, costs
+        return out, failed, going, new_cell, scores, costs
 
     def _count(self, finished: int, failed: int, ended: int, cars: int) -> None:
         st = self.stats
@@ -376,38 +288,20 @@ class _Run:
             self.log("finishes", st["finishes"], st["batched_steps"])
             self.log("car_steps_per_s", st["car_steps"] / (time.perf_counter() - self.t0), st["batched_steps"])
 
-    def drive(self, cars: _Cars, epsilon: float, restart, record: bool = False) -> _Cars:
+    def drive(self, cars: Cars, epsilon: float, restart, record: bool = False) -> Cars:
         """One step of cars that go on from option to option; those that finish or fail restart (``restart(m)``)."""
         out, failed, going, new_cell, scores, costs = self._step(cars)
         cars.state, cars.tile = out.state, out.tile.clone()
         if len(going):
             if record:
-                self.buffers.record(cars.state.index_select(0, going), cars.tile.index_select(0, going), new_cell,
-                                    costs)
+                self.steps.record_entries(self.buffers, cars.state.index_select(0, going),
+                                          cars.tile.index_select(0, going), new_cell, costs)
             goal = self._choose(scores, costs, epsilon)
-            self._assign_going(cars, going, new_cell, goal, self._limit(costs, goal))
+            self.steps.assign_going(cars, going, new_cell, goal, self._limit(costs, goal))
         again = (out.finished | failed).nonzero().flatten()
         if len(again):
-            self._assign_restart(cars, again, self.restart(*restart(len(again)), epsilon))
+            self.steps.assign_restart(cars, again, self.restart(*restart(len(again)), epsilon))
         return cars
-
-    def _assign_going(self, cars: _Cars, going: torch.Tensor, new_cell: torch.Tensor, goal: torch.Tensor,
-                      limit: torch.Tensor) -> None:
-        """The cars entering their next tile (``going``, distinct) take their cells, options and limits there."""
-        if self.fused is not None:
-            self.fused.assign_going(cars, going, new_cell, goal, limit)
-            return
-        cars.cell[going], cars.goal[going] = new_cell, goal
-        cars.limit[going], cars.option_age[going] = limit, 0
-
-    def _assign_restart(self, cars: _Cars, again: torch.Tensor, fresh: _Cars) -> None:
-        """The cars that finished or failed (``again``, distinct) take the restarted cars ``fresh``."""
-        if self.fused is not None:
-            self.fused.assign_restart(cars, again, fresh)
-            return
-        cars.state = cars.state.clone()
-        for name in fresh.__dataclass_fields__:
-            getattr(cars, name)[again] = getattr(fresh, name)
 
     def landing_values(self, k: int) -> torch.Tensor:
         """``(n_cells,)``: the least learned value ``min_g' V_g'(s) + C(k, c, g')`` over tile ``k``'s recorded entries
@@ -421,7 +315,7 @@ class _Run:
         value = scores.masked_fill(~known, float("inf")).amin(1)
         return torch.full((n_cells,), float("inf")).scatter_reduce_(0, cell, value, reduce="amin")
 
-    def _jobs(self, k: int) -> _Cars:
+    def _jobs(self, k: int) -> Cars:
         """Cars that each run one option once from a recorded entry of tile ``k``: the ``sweep_options`` options that
         look best from the entry, ranked by ``V_g(s)`` plus the value of landing in goal cell ``g`` of the next tile
         (``landing_values``), among those that can finish in time and are at most ``prune_margin`` steps slower than
@@ -438,7 +332,7 @@ class _Run:
             runnable &= torch.zeros_like(runnable).scatter_(1, best, True) & torch.isfinite(rank)
         entry, goal = runnable.nonzero(as_tuple=True)
         zeros = torch.zeros(len(goal), dtype=torch.long)
-        return _Cars(state[entry], tile[entry], cell[entry], goal, self._limit(costs[entry], goal), zeros, zeros.clone())
+        return Cars(state[entry], tile[entry], cell[entry], goal, self._limit(costs[entry], goal), zeros, zeros.clone())
 
     def sweep(self) -> None:
         """From the last tile to the first, each tile's jobs (``_jobs``); a tile's jobs start once at most
@@ -455,7 +349,7 @@ class _Run:
                 k -= 1
                 jobs = self._jobs(k)
                 launched = len(jobs.tile)
-                cars = _Cars(*(torch.cat([getattr(cars, f), getattr(jobs, f)]) for f in cars.__dataclass_fields__))
+                cars = Cars(*(torch.cat([getattr(cars, f), getattr(jobs, f)]) for f in cars.__dataclass_fields__))
             if not len(cars.tile):
                 continue
             out, failed, *_ = self._step(cars)
