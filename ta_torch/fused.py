@@ -46,13 +46,14 @@ _ENABLED = numba is not None and os.environ.get("TA_TORCH_FUSED", "1") != "0"
 
 
 def available() -> bool:
-    """Whether the fused step runs (numba imported and not switched off by ``TA_TORCH_FUSED=0``)."""
+    """Whether the compiled path (numba) runs: numba imported and not switched off by ``TA_TORCH_FUSED=0``."""
     return _ENABLED
 
 
 @contextlib.contextmanager
 def disabled() -> Iterator[None]:
-    """The torch path inside (for executors and learners made inside): to compare the two, or to profile torch."""
+    """The torch path inside, not the compiled path (for executors and learners made inside): to compare the two,
+    or to profile torch."""
     global _ENABLED
     before, _ENABLED = _ENABLED, False
     try:
@@ -62,7 +63,7 @@ def disabled() -> Iterator[None]:
 
 
 def warm_up() -> float:
-    """Compile, or load from numba's cache, every kernel for the argument types the engine passes, on empty
+    """Compile (numba), or load from numba's cache, every kernel for the argument types the engine passes, on empty
     batches: a caller runs this before a timed stage (loading them takes a few tenths of a second, compiling
     them the first time on a machine some seconds). Returns the seconds it took; 0 without numba."""
     if not _ENABLED:
@@ -98,7 +99,7 @@ _POOL_STARTED = False
 
 
 def set_threads() -> None:
-    """The compiled loops run on as many threads as torch's ops (``torch.set_num_threads``, the learners'
+    """The compiled path's loops (numba) run on as many threads as torch's ops (``torch.set_num_threads``, the learners'
     ``threads``), at most numba's pool. Numba's OpenMP pool is torch's (one libgomp in the process): starting it
     sets the process's OpenMP thread count to numba's default, so the first call starts it and gives torch its
     count back."""
@@ -112,8 +113,8 @@ def set_threads() -> None:
 
 
 class FusedStep:
-    """``OptionExecutor.step`` of one executor, fused (module docstring): built from its frames, its simulator's
-    tile table and its merged tables, which it reads in place (numpy views of the same memory)."""
+    """``OptionExecutor.step`` of one executor on the compiled path (module docstring): built from its frames, its
+    simulator's tile table and its merged tables, which it reads in place (numpy views of the same memory)."""
 
     def __init__(self, executor):
         merged = executor.merged
@@ -162,8 +163,9 @@ class FusedStep:
 
 
 class AlgorithmOne:
-    """The batched step of Algorithm 1 (``abstract.qlearning._Run``) after the option step, fused: the same tables
-    updated in place and the same results, bit for bit, as its torch path."""
+    """The batched step of Algorithm 1 (``abstract.qlearning._Run``) after the option step, on the compiled path: the
+    same tables updated in place and the same results, bit for bit, as its torch path (``abstract.steps.TorchSteps``).
+    """
 
     def __init__(self, step: FusedStep, partition, completion: torch.Tensor, counts: torch.Tensor, learner):
         self.step = step

@@ -243,9 +243,9 @@ def entering(new_state, new_tile, tile, going, poses, turn_code, partition, low,
 @_njit
 def update_completion(code, tile, cell, goal, limit, option_age, lap_age, lap_step_limit, going_target, n_cells,
                       n_goals, completion, counts, failure_cost, alpha, sums, hits, touched, failed):
-    """The rest of Algorithm 1's batched step (``abstract.qlearning._Run._step``) after the cars' option step
+    """The rest of Algorithm 1's batched step (``abstract.steps.TorchSteps.step``) after the cars' option step
     ``code (N,)`` (0 stay, 1 advance, 2 finish, 3 crash) and ``entering``: the option and lap ages (in place),
-    ``failed (N,)``, and the completion update of every ended option (in place), as ``update_means_``: the targets
+    ``failed (N,)``, and the completion update of every ended option (in place), as ``steps.update_means_``: the targets
     of one entry reduced to their mean (summed in car order) and count. ``sums``, ``hits`` ``(E,)`` are zeros, and
     are left so. Returns the (finished, failed, ended) counts."""
     n_finished, n_failed, n_ended, n_touched, j = 0, 0, 0, 0, 0
@@ -287,9 +287,9 @@ def update_completion(code, tile, cell, goal, limit, option_age, lap_age, lap_st
 
 @_njit
 def record_entries(buffer_state, buffer_costs, filled, state, tile, cell, costs, n_cells, size):
-    """EntryBuffers.record: cars ``(M,)`` take their (tile, cell)'s next free slot in car order; the ones beyond the
-    last slot are dropped. ``buffer_state (K * n_cells * size, 4)``, ``buffer_costs (K * n_cells * size, G)``,
-    ``filled (K * n_cells,)``."""
+    """``abstract.qlearning.EntryBuffers.record``: cars ``(M,)`` take their (tile, cell)'s next free slot in car
+    order; the ones beyond the last slot are dropped. ``buffer_state (K * n_cells * size, 4)``, ``buffer_costs
+    (K * n_cells * size, G)``, ``filled (K * n_cells,)``."""
     for j in range(state.shape[0]):
         group = tile[j] * n_cells + cell[j]
         slot = filled[group]
@@ -312,7 +312,7 @@ def first_min(row):
 
 @_njit(parallel=True)
 def choose_options(scores, costs, explore, pick, step_limit, goal):
-    """``abstract.qlearning._Run._choose``: the first least score of each car; an exploring car (``explore (E,)``)
+    """``abstract.steps.TorchSteps.choose``: the first least score of each car; an exploring car (``explore (E,)``)
     takes the ``floor(pick n)``-th of the ``n`` options that can finish in time (option 0 where there is none)."""
     m = scores.shape[0]
     for chunk in prange((m + 63) // 64):
@@ -337,9 +337,9 @@ def choose_options(scores, costs, explore, pick, step_limit, goal):
 @_njit
 def sample_entries(filled, buffer_state, buffer_costs, low, draw, at_start, start_state, start_costs, n_cells, size,
                    state, tile, cell, costs):
-    """``abstract.qlearning._Run.near_front`` after its draws: car ``j`` restarts at the start where ``at_start[j]``,
-    else at recorded entry number ``draw[j]`` of tiles ``>= low`` (the slots in use, in (tile, cell, slot) order,
-    ``EntryBuffers.sample``), with its true costs."""
+    """``abstract.steps.TorchSteps.sample_entries`` after its draws: car ``j`` restarts at the start where
+    ``at_start[j]``, else at recorded entry number ``draw[j]`` of tiles ``>= low`` (the slots in use, in (tile, cell,
+    slot) order, ``EntryBuffers.sample``), with its true costs."""
     groups = filled.shape[0] - low * n_cells
     ends = np.empty(groups, dtype=np.int64)  # the slots in use up to and including each group
     total = 0
@@ -384,7 +384,7 @@ def assign_restart(again, state, tile, cell, goal, limit, state_dst, tile_dst, c
 
 @_njit
 def option_limits(costs, goal, step_limit, stuck_slack, out):
-    """``abstract.qlearning._Run._limit``: the step at which each car's option is cut off."""
+    """``abstract.steps.TorchSteps.limits``: the step at which each car's option is cut off."""
     for j in range(costs.shape[0]):
         expected = min(costs[j, goal[j]], step_limit)
         out[j] = int(min(np.ceil(expected) + stuck_slack, step_limit))
