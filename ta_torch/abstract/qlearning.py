@@ -38,9 +38,9 @@ import torch
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.abstract.steps import Cars, Steps, make_steps, option_scores
 from ta_torch.errors import check_rates
+from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.base import no_log, torch_threads
-from ta_torch.executor import OptionExecutor
 from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
