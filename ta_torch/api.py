@@ -24,7 +24,8 @@ from hydra import compose as hydra_compose
 from hydra import initialize_config_dir
 from omegaconf import DictConfig
 
-from ta_torch import experiment, stages
+import ta_torch.experiment as experiment
+import ta_torch.stages as stages
 from ta_torch.abstract.base import AbstractLearner
 from ta_torch.abstract.dp import AbstractDP
 from ta_torch.abstract.qlearning import AbstractQLearning

@@ -11,14 +11,14 @@ reads the tiles more than once). Both are registered on import.
 from __future__ import annotations
 
 import functools
+from importlib.resources import files
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
-import ta_torch.conf
 from ta_torch.track import random_tiles, standard_track_tiles
 
-CONF_DIR = str(Path(ta_torch.conf.__file__).resolve().parent)
+CONF_DIR = str(Path(str(files("ta_torch.conf"))).resolve())  # a resource folder, found without importing it
 
 OmegaConf.register_new_resolver("ta_torch.standard_tiles", standard_track_tiles, replace=True)
 

@@ -19,7 +19,9 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationResolutionError
 
 import ta_torch.config  # noqa: F401 - registers the configs' resolver
-from ta_torch import fused, progress, stages
+import ta_torch.fused as fused
+import ta_torch.progress as progress
+import ta_torch.stages as stages
 from ta_torch.abstract.base import AbstractLearner
 from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import torch
 
-from ta_torch import fused
+import ta_torch.fused as fused
 from ta_torch.abstract.base import AbstractLearner, AbstractResult
 from ta_torch.abstract.dp import AbstractDP
 from ta_torch.domain import GridSpacing, TrackDomain
