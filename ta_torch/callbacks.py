@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 from ta_torch.errors import exit_on_user_error
 from ta_torch.experiment import library_need, obtain_library, obtain_option_model, plan
 from ta_torch.option_model import CONTEXTS
-from ta_torch.report import write_report
+from ta_torch.report.write import write_report
 from ta_torch.tb import Board
 
 log = logging.getLogger("ta_torch.callbacks")
