@@ -43,8 +43,19 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from ta_torch import reference
+import ta_torch.fused
+import ta_torch.reference
+from ta_torch.abstract import AbstractQLearning
+from ta_torch.bench_tables import markdown
+from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain, live_nodes
+from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid, interpolate
+from ta_torch.learners.base import single_threaded_ops
+from ta_torch.learners.qlearning import q_learning
+from ta_torch.learners.value_iteration import BANNED, successor_rows, value_iteration
+from ta_torch.library import load_library_file
+from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table, random_library
+from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import HEADING_STEP, N_ACTIONS, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
 from ta_torch.track import STANDARD_TRACKS, Track, standard_track
 
@@ -126,14 +137,14 @@ def bench_sim(sizes: Sequence[int], use_compile: bool, gen: torch.Generator, tar
 def bench_scalar(steps: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
     """The scalar reference stepping ``steps`` independent cars one by one, in plain Python."""
     track = standard_track("m4")
-    ref_track = reference.RefTrack(track.tiles)
+    ref_track = ta_torch.reference.RefTrack(track.tiles)
     state, tile = sample_cars(track, steps, gen)
     cars = [(*s, k, a) for s, k, a in zip(state.tolist(), tile.tolist(), torch.randint(0, 9, (steps,),
                                                                                           generator=gen).tolist())]
 
     def run():
         for x, y, heading, velocity, k, action in cars:
-            reference.step(ref_track, x, y, heading, velocity, k, action)
+            ta_torch.reference.step(ref_track, x, y, heading, velocity, k, action)
 
     return {"steps": steps, "car_steps_per_s": best_rate(run, steps, target_s, repeats)}
 
@@ -176,25 +187,17 @@ def bench_algorithm1(n_cars: int, explore_steps: int, gen: torch.Generator, targ
 
     The library is the file ``library_path`` (its metadata name its partition and grid) or, by default, a random
     library of the default grid and ``partition``: the same tensors to gather, options that wander."""
-    from ta_torch.abstract import AbstractQLearning
-    from ta_torch.domain import GridSpacing
-    from ta_torch.options import random_library
-    from ta_torch.partition import Partition
-
     track = standard_track("m4")
     if library_path is None:
         library = random_library(GridSpacing(), Partition(*partition), gen)
         source = "random " + "x".join(map(str, partition))
     else:
-        from ta_torch.library import load_library_file
-
         library, source = load_library_file(library_path), str(library_path)
     # its explore phase alone, for exactly explore_steps batched steps: every car running options on the track at
     # once, with the completion updates, entry records and restarts of the learner (min_entries is never met and
     # the sweep runs no option)
     learner = AbstractQLearning(n_cars=n_cars, explore_cars=n_cars, explore_steps=explore_steps, min_entries=10**9,
                                 sweep_options=0, lap_steps=0, seed=0, threads=None)  # the run's --threads
-    from ta_torch import fused
 
     def rate(repeats=repeats) -> tuple[float, dict]:
         best, stats = 0.0, {}
@@ -204,16 +207,17 @@ def bench_algorithm1(n_cars: int, explore_steps: int, gen: torch.Generator, targ
             best = max(best, stats["car_steps"] / (time.perf_counter() - start))
         return best, stats
 
-    fused.warm_up()
+    ta_torch.fused.warm_up()
     best, stats = rate()
-    with fused.disabled():  # the same learner on its torch path: the same tables, bit for bit (tests/test_fused.py)
+    # the same learner on its torch path: the same tables, bit for bit (tests/test_fused.py)
+    with ta_torch.fused.disabled():
         torch_rate, _ = rate()
     state, tile = sample_cars(track, n_cars, gen)
     actions = torch.randint(0, 9, (8, n_cars), generator=gen)
     sim, cycle = TrackSim(track), iter(range(1 << 62))
     sim_rate = best_rate(lambda: sim.step(state, tile, actions[next(cycle) % 8]), n_cars, target_s, repeats)
     return {"track": "m4", "n": n_cars, "library": source, "car_steps": stats["car_steps"],
-            "compiled": fused.available(), "threads": torch.get_num_threads(),
+            "compiled": ta_torch.fused.available(), "threads": torch.get_num_threads(),
             "algorithm1_car_steps_per_s": best, "algorithm1_torch_car_steps_per_s": torch_rate,
             "sim_car_steps_per_s": sim_rate, "ratio": best / sim_rate, "compiled_over_torch": best / torch_rate}
 
@@ -246,10 +250,6 @@ def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
     option library's exploring starts (``conf/low_level/qlearning.yaml``, ``options``) and ``bootstrap="actions"``
     with the flat baseline's jittered starts. The default is the 5x5x4 partition (100 goals) on the SPEC grid;
     ``quick``: 2x2x1 on a 0.25 m grid."""
-    from ta_torch.domain import GridSpacing, OptionDomain
-    from ta_torch.learners import q_learning
-    from ta_torch.partition import Partition, PseudoReward
-
     spacing, partition = (GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1)) if quick else (GridSpacing(),
                                                                                           Partition(5, 5, 4))
     domain = OptionDomain(False, spacing, partition, PseudoReward())
@@ -280,11 +280,6 @@ def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> 
     """Value iteration's two sweep orders on the option sets of ``partition`` and the flat baseline on ``track_name``:
     CPU seconds (this thread), sweeps, their ratio, and how far apart the values they settle at are (``spacing``: a
     ``GridSpacing``, the SPEC's by default)."""
-    from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain
-    from ta_torch.learners.base import single_threaded_ops
-    from ta_torch.learners.value_iteration import value_iteration
-    from ta_torch.partition import Partition, PseudoReward
-
     spacing = spacing or GridSpacing()
     domains = [(f"options {kind}, {'x'.join(map(str, partition))}",
                 OptionDomain(kind == "L", spacing, Partition(*partition), PseudoReward()), True) for kind in "SL"]
@@ -308,12 +303,6 @@ def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> 
 def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, repeats: int) -> dict[str, Any]:
     """``OptionExecutor.act`` of ``n`` cars spread over m4 following random options, on random successor values at the
     SPEC grid's live nodes, against the same options as action costs."""
-    from ta_torch.domain import GridSpacing, live_nodes
-    from ta_torch.frames import TrackFrames
-    from ta_torch.learners.value_iteration import BANNED, successor_rows
-    from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table
-    from ta_torch.partition import Partition, PseudoReward
-
     spacing = GridSpacing()
     partition = Partition(goals, 1, 1)
     compact, full = {}, {}
@@ -361,87 +350,6 @@ def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
         rate = rows[n][f"{mode}_car_steps_per_s"]
         out[mode] = None if rate is None else rate / scalar["car_steps_per_s"]
     return out
-
-
-def _fmt(value: float | None, suffix: str = "") -> str:
-    return "-" if value is None else f"{value:,.3g}{suffix}" if value < 1e3 else f"{value:,.0f}{suffix}"
-
-
-def markdown(results: dict[str, Any]) -> str:
-    parts = []
-    if "sim" in results or "scalar" in results:
-        lines = ["| benchmark | N | eager | compiled |", "|---|---:|---:|---:|"]
-        for row in results.get("sim", {}).get("results", []):
-            lines.append(f"| TrackSim.step on m4, car-steps/s | {row['n']:,} | {_fmt(row['eager_car_steps_per_s'])} "
-                         f"| {_fmt(row['compiled_car_steps_per_s'])} |")
-        if "scalar" in results:
-            lines.append(f"| scalar reference (pure Python), car-steps/s | 1 | "
-                         f"{_fmt(results['scalar']['car_steps_per_s'])} | - |")
-        if "ratio" in results:
-            ratio = results["ratio"]
-            lines.append(f"| batched / scalar | {ratio['n']:,} | {_fmt(ratio['eager'], 'x')} "
-                         f"| {_fmt(ratio['compiled'], 'x')} |")
-        parts.append("\n".join(lines))
-    if "interpolation" in results:
-        interp = results["interpolation"]
-        shape = "x".join(map(str, interp["grid"]))
-        parts.append("\n".join([
-            (f"| interpolation, {shape} grid, {interp['channels']} channels, {interp['queries']:,} queries, "
-             f"{interp['dtype']} | queries/s |"), "|---|---:|",
-            f"| ta_torch.grid locate + interpolate | {_fmt(interp['ta_torch_queries_per_s'])} |",
-            ("| ta_torch.grid interpolate (corners given) | "
-             f"{_fmt(interp['ta_torch_interpolate_only_queries_per_s'])} |"),
-            f"| torch.nn.functional.grid_sample | {_fmt(interp['grid_sample_queries_per_s'])} |",
-            f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]))
-    if "algorithm1" in results:
-        a1 = results["algorithm1"]
-        compiled = " (compiled step)" if a1["compiled"] else ""
-        parts.append("\n".join([
-            f"| Algorithm 1 on m4, {a1['library']} library, {a1['threads']} thread(s) | N | car-steps/s |",
-            "|---|---:|---:|",
-            f"| AbstractQLearning.learn, explore phase{compiled} | {a1['n']:,} | "
-            + f"{_fmt(a1['algorithm1_car_steps_per_s'])} |",
-            f"| the same on its torch path (fused.disabled) | {a1['n']:,} | "
-            + f"{_fmt(a1['algorithm1_torch_car_steps_per_s'])} |",
-            f"| TrackSim.step alone | {a1['n']:,} | {_fmt(a1['sim_car_steps_per_s'])} |",
-            f"| Algorithm 1 / simulator | {a1['n']:,} | {_fmt(a1['ratio'], 'x')} |",
-            f"| compiled / torch path | {a1['n']:,} | {_fmt(a1['compiled_over_torch'], 'x')} |"]))
-    if "envs" in results:
-        envs = results["envs"]
-        parts.append("\n".join([
-            f"| ta_torch/Racecar-v0 on m4, {envs['n']:,} cars, {envs['observation']} observation | env steps/s |",
-            "|---|---:|",
-            f"| RacecarVectorEnv (make_vec, vector_entry_point) | {_fmt(envs['vector_env_steps_per_s'])} |",
-            f"| gymnasium.vector.SyncVectorEnv (make_vec, sync) | {_fmt(envs['sync_vector_env_steps_per_s'])} |",
-            f"| ratio vector / sync | {_fmt(envs['ratio'], 'x')} |"]))
-    ql = results.get("qlearning")
-    if ql is not None:
-        lines = [f"| Q-learning all-goal update, {ql['domain']}, 4,096 cars | goals | transitions/s |",
-                 "|---|---:|---:|"]
-        for row in ql["results"]:
-            lines.append(f"| bootstrap={row['bootstrap']}, starts={row['starts']} | {row['goals']} "
-                         f"| {_fmt(row['transitions_per_s'])} |")
-        parts.append("\n".join(lines))
-    opts = results.get("options")
-    if opts is not None:
-        parts.append("\n".join([
-            f"| OptionExecutor.act on m4, {opts['n']:,} cars, {opts['goals']} options | car-steps/s |", "|---|---:|",
-            f"| successor values (the library's form) | {_fmt(opts['successor_car_steps_per_s'])} |",
-            f"| action costs (format 2) | {_fmt(opts['action_costs_car_steps_per_s'])} |",
-            f"| ratio successor / action costs (same actions: {opts['same_actions']}) | {_fmt(opts['ratio'], 'x')} |"]))
-    vi = results.get("vi")
-    if vi is not None:
-        head = ("| value iteration, 1 thread | CPU s (sweeps), defaults | CPU s (sweeps), format 2 | format 2 / defaults "
-                "| largest value difference |")
-        lines = [head, "|---|---:|---:|---:|---:|"]
-        for row in vi["results"]:
-            lines.append(f"| {row['domain']} | {row['default_cpu_s']:.1f} ({row['default_sweeps']}) "
-                         f"| {row['format2_cpu_s']:.1f} ({row['format2_sweeps']}) | {_fmt(row['ratio'], 'x')} "
-                         f"| {row['max_abs_diff']:.2g} |")
-        parts.append("\n".join(lines))
-    if results.get("sim", {}).get("compile_s") is not None:
-        parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
-    return "\n\n".join(parts)
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from ta_torch import bench, fused
+from ta_torch import bench, bench_tables, fused
 from ta_torch.reference import RefTrack, inside
 from ta_torch.track import make_track
 
@@ -21,7 +21,7 @@ def test_bench_value_iteration_rows():
     for row in out["results"]:
         assert row["default_cpu_s"] > 0 and row["ratio"] == row["format2_cpu_s"] / row["default_cpu_s"]
         assert 0 < row["default_sweeps"] <= row["format2_sweeps"] and row["max_abs_diff"] < 0.01
-    assert "| options L, 2x1x1 |" in bench.markdown({"vi": out})
+    assert "| options L, 2x1x1 |" in bench_tables.markdown({"vi": out})
 
 
 def test_bench_quick_smoke(tmp_path, capsys):
