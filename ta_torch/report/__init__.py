@@ -49,5 +49,5 @@ from ta_torch.report.stats import Stat, percentile, stat
 from ta_torch.report.tables import Cell, Table
 from ta_torch.report.write import write_report
 
-__all__ = ["KINDS", "METHODS", "Baselines", "Cell", "Job", "Row", "Stat", "Table", "detect_kind", "jobs_without_results",
-           "load_jobs", "main", "make_rows", "percentile", "stat", "write_report"]
+__all__ = ["KINDS", "METHODS", "Baselines", "Cell", "Job", "Row", "Stat", "Table", "detect_kind",
+           "jobs_without_results", "load_jobs", "main", "make_rows", "percentile", "stat", "write_report"]

@@ -85,8 +85,8 @@ def hrl_table(rows: list[Row]) -> Table:
         loaded = sorted({str(library_of(r.hrl).get("loaded")) for r in group})
         out.append([
             plain(track), plain(method_label(method)), runs_cell(group), finished_cell(hrls), steps_cell(hrls),
-            group_stat(group, lambda r: r.hrl["cpu_s"], "seconds"), group_stat(group, lambda r: library_of(r.hrl).get("cpu_s"),
-                                                                      "seconds"),
+            group_stat(group, lambda r: r.hrl["cpu_s"], "seconds"),
+            group_stat(group, lambda r: library_of(r.hrl).get("cpu_s"), "seconds"),
             group_stat(group, lambda r: model_cpu(r.hrl), "seconds"), plain(", ".join(loaded)),
             group_stat(group, lambda r: r.hrl.get("drive_cpu_s"), "seconds"),
             group_stat(group, lambda r: r.regret, "percent"), group_stat(group, lambda r: r.speedup, "times"),
@@ -123,8 +123,8 @@ def learners_table(rows: list[Row]) -> Table:
         cells = [plain(track[0]), stat_cell(flat_cpu, "seconds")]
         for m in methods:
             g = by_method.get((m,))
-            cells += ([group_stat(g, lambda r: r.regret, "percent"), group_stat(g, lambda r: r.speedup, "times")] if g else
-                      [Cell(NOT_RUN, ("", "", "", "")), Cell(NOT_RUN, ("", "", "", ""))])
+            cells += ([group_stat(g, lambda r: r.regret, "percent"), group_stat(g, lambda r: r.speedup, "times")]
+                      if g else [Cell(NOT_RUN, ("", "", "", "")), Cell(NOT_RUN, ("", "", "", ""))])
         out.append(cells)
     headers = ["track", "flat CPU s"]
     for m in methods:
