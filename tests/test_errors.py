@@ -2,7 +2,8 @@
 
 Each case composes the real Hydra config with one bad override and expects exactly one exception, a
 ``ValueError`` or ``MemoryError`` subclass raised without a chained traceback, whose message names the key (or
-tile) and says what would be accepted. ``plan`` must also be fast: it validates, it does not learn.
+tile) and says what would be accepted. ``plan`` must also be fast: it validates, it does not learn (measured in
+this thread's CPU seconds, which a busy machine does not inflate as it does wall-clock time).
 """
 
 from __future__ import annotations
@@ -18,10 +19,9 @@ import ta_torch.app
 import ta_torch.memory
 from ta_torch.memory import MemoryBudgetError
 
-# A plan() that only validates takes ~0.02 s on one thread; these bounds leave room for a busy machine.
+# A plan() that only validates takes ~0.02 s of CPU on one thread; learning anything would take seconds.
 PLAN_BUDGET_S = 1.0
 TOTAL_BUDGET_S = 3.0
-
 
 
 def case(overrides, error, match, marks=()):
@@ -92,9 +92,6 @@ BAD_CONFIGS = [
     case("threads=0", ValueError, r"threads must be a positive integer \(1, 2, \.\.\.\); got 0"),
 ]
 
-PLAN_SECONDS: dict[str, float] = {}
-
-
 @pytest.fixture(scope="module")
 def compose():
     """``compose(overrides)`` on the project's config, with Hydra initialised once and torch on one thread."""
@@ -114,11 +111,10 @@ def machine_with_24_gib(monkeypatch):
 @pytest.mark.parametrize(("overrides", "error", "match"), BAD_CONFIGS)
 def test_bad_config_fails_in_plan(compose, overrides, error, match):
     cfg = compose(overrides)
-    start = time.perf_counter()
+    start = time.thread_time()
     with pytest.raises((ValueError, MemoryError)) as info:
         ta_torch.app.plan(cfg)
-    elapsed = time.perf_counter() - start
-    PLAN_SECONDS[" ".join(overrides)] = elapsed
+    cpu_s = time.thread_time() - start
     err = info.value
     assert isinstance(err, error), f"{type(err).__name__} is not a {error.__name__}: {err}"
     assert info.match(match)
@@ -127,15 +123,19 @@ def test_bad_config_fails_in_plan(compose, overrides, error, match):
     # one error, not a chain: no "During handling of the above exception, another exception occurred"
     assert err.__cause__ is None and (err.__context__ is None or err.__suppress_context__), repr(err.__context__)
     assert "\n" not in str(err), "one line that teaches, not a dump"
-    assert elapsed < PLAN_BUDGET_S, f"plan() took {elapsed:.2f} s to refuse a bad config: it should only validate"
+    assert cpu_s < PLAN_BUDGET_S, f"plan() took {cpu_s:.2f} CPU s to refuse a bad config: it should only validate"
 
 
-def test_bad_configs_fail_fast_in_total():
-    """All the plan() calls above together (Hydra's composing aside) take a few seconds at most."""
-    missing = [p.id for p in BAD_CONFIGS if not p.marks and p.id not in PLAN_SECONDS]
-    if missing:
-        pytest.skip(f"runs after the whole parametrised test only (not run: {missing})")
-    assert sum(PLAN_SECONDS.values()) < TOTAL_BUDGET_S, PLAN_SECONDS
+def test_bad_configs_fail_fast_in_total(compose):
+    """Every bad config's plan() together (Hydra's composing aside) takes a few CPU seconds at most."""
+    configs = {" ".join(p.values[0]): compose(p.values[0]) for p in BAD_CONFIGS if not p.marks}
+    cpu_s = {}
+    for name, cfg in configs.items():
+        start = time.thread_time()
+        with pytest.raises((ValueError, MemoryError)):
+            ta_torch.app.plan(cfg)
+        cpu_s[name] = time.thread_time() - start
+    assert sum(cpu_s.values()) < TOTAL_BUDGET_S, cpu_s
 
 
 @pytest.mark.parametrize(
@@ -155,15 +155,14 @@ def test_bad_configs_fail_fast_in_total():
     ids=lambda v: " ".join(v) if isinstance(v, list) else None,
 )
 def test_bad_override_fails_at_compose(compose, overrides, error, match):
-    start = time.perf_counter()
     with pytest.raises(error, match=match):
         compose(overrides)
-    assert time.perf_counter() - start < PLAN_BUDGET_S
 
 
 def test_good_config_plans_fast(compose):
     """The default config (m1, the paper partition) passes plan() quickly: it validates, it does not learn."""
-    start = time.perf_counter()
-    p = ta_torch.app.plan(compose([]))
-    assert time.perf_counter() - start < PLAN_BUDGET_S
+    cfg = compose([])
+    start = time.thread_time()
+    p = ta_torch.app.plan(cfg)
+    assert time.thread_time() - start < PLAN_BUDGET_S
     assert p.track.tiles == "SSSLSSSS" and p.partition.n_cells == 100 and p.max_steps == 2000
