@@ -3,7 +3,7 @@
 Every experiment composes and every job of its sweep plans; the warm-up learns what two or more jobs share, decided
 from the jobs' own library files (a seed sweep of value iteration shares one, of Q-learning one per seed); tiny real
 multiruns go through Hydra's joblib launcher in a subprocess (a plain one, and ``seeds``, ``paper_method`` and
-``transfer_random`` with their callbacks); the report is checked on them and on hand-written results (seeds, laps
+``transfer_random`` with their callbacks; marked slow); the report is checked on them and on hand-written results (seeds, laps
 not finished, borrowed baselines, the learners side by side, the paper's numbers, the benchmark's summary).
 """
 
@@ -236,6 +236,7 @@ def test_library_warmup_learns_one_qlearning_library_per_seed(compose, tmp_path,
 
 # ---- real sweeps through the joblib launcher ----
 
+@pytest.mark.slow
 def test_two_job_joblib_sweep_and_its_report(tmp_path):
     sweep = tmp_path / "sweep"
     _sweep(["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "track.tiles=SS,SSS", *TINY,
@@ -260,6 +261,7 @@ def test_two_job_joblib_sweep_and_its_report(tmp_path):
     assert "Table 1" in md and "Table 2" in md
 
 
+@pytest.mark.slow
 def test_seeds_experiment_sweep_shares_one_library_and_reports_spread(tmp_path):
     sweep = tmp_path / "sweep"
     proc = _sweep(["+experiment=seeds", "track=m1", "seed=0,1", "method=flat,dp,dp_simulated", *COARSE,
@@ -284,6 +286,7 @@ def test_seeds_experiment_sweep_shares_one_library_and_reports_spread(tmp_path):
     assert (sweep / "learners.png").stat().st_size > 5_000
 
 
+@pytest.mark.slow
 def test_paper_method_sweep_compares_with_the_paper(tmp_path):
     sweep = tmp_path / "sweep"
     _sweep(["+experiment=paper_method", "track=m1", *TINY, *TINY_QLEARNING, f"library.dir={tmp_path / 'lib'}",
