@@ -247,7 +247,7 @@ def bench_qlearning(steps: int, quick: bool, seed: int) -> dict[str, Any]:
     with the flat baseline's jittered starts. The default is the 5x5x4 partition (100 goals) on the SPEC grid;
     ``quick``: 2x2x1 on a 0.25 m grid."""
     from ta_torch.domain import GridSpacing, OptionDomain
-    from ta_torch.learners import q_learning
+    from ta_torch.learners.qlearning import q_learning
     from ta_torch.partition import Partition, PseudoReward
 
     spacing, partition = (GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1)) if quick else (GridSpacing(),
@@ -281,9 +281,9 @@ def bench_vi(partition: tuple[int, int, int], track_name: str, spacing=None) -> 
     CPU seconds (this thread), sweeps, their ratio, and how far apart the values they settle at are (``spacing``: a
     ``GridSpacing``, the SPEC's by default)."""
     from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain
-    from ta_torch.learners.base import single_threaded_ops
     from ta_torch.learners.value_iteration import value_iteration
     from ta_torch.partition import Partition, PseudoReward
+    from ta_torch.threads import single_threaded_ops
 
     spacing = spacing or GridSpacing()
     domains = [(f"options {kind}, {'x'.join(map(str, partition))}",

@@ -11,7 +11,7 @@ import torch
 
 from ta_torch.domain import TrackDomain
 from ta_torch.io import atomic_write_text
-from ta_torch.learners.base import action_costs, greedy
+from ta_torch.learners.actions import action_costs, greedy
 from ta_torch.sim import TrackSim
 from ta_torch.track import Track
 

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from ta_torch.domain import KEEPS_SPEED_OR_SLOWS, SPEED_STEP, STRAIGHT_ON
-from ta_torch.learners.base import ACTION_PREFERENCE
+from ta_torch.learners.actions import ACTION_PREFERENCE
 from ta_torch.sim import COS_TABLE, HEADING_STEP, MAX_SPEED, N_HEADINGS, N_SPEEDS, SIN_TABLE, StepResult
 from ta_torch.track import EPS, HALF_WIDTH, TURN_CENTRE_Y, TURN_R_IN, TURN_R_OUT, TileRows
 

@@ -40,10 +40,10 @@ import torch
 from ta_torch import sim, store
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import Corners, UniformGrid
-from ta_torch.learners.base import map_workers, single_threaded_ops
 from ta_torch.library import KEYS, library_metadata, library_tensors
 from ta_torch.options import OptionExecutor, OptionLibrary, OptionRun, run_options
 from ta_torch.sim import HEADING_STEP, SPEED_STEP, STRAIGHT_ON, wrap_index
+from ta_torch.threads import map_workers, single_threaded_ops
 from ta_torch.track import START_X, exit_frame, make_track, tile_margin
 
 # 6: one outcome code, end states as the next tile's node and an offset, compressed; 5: options never speed up

@@ -32,10 +32,12 @@ from ta_torch import fused
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.grid import Corners, PlanarLocator, UniformGrid
-from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
+from ta_torch.learners.actions import DEFAULT_CAP, greedy
+from ta_torch.learners.result import Logger, no_log
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS, SPEED_STEP, STRAIGHT_ON, StepResult, TrackSim
+from ta_torch.threads import map_workers, single_threaded_ops
 from ta_torch.track import exit_frame
 
 TILE_KINDS = ("S", "L")  # the two option sets; "R" tiles use "L" mirrored

@@ -8,7 +8,7 @@ import torch
 
 from ta_torch import options
 from ta_torch.domain import GridSpacing
-from ta_torch.learners import ValueIteration
+from ta_torch.learners.settings import ValueIteration
 from ta_torch.options import OptionLibrary, learn_library
 from ta_torch.partition import Partition, PseudoReward
 

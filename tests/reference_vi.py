@@ -22,7 +22,8 @@ import torch
 
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import ACTIONS, stall_mask
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log
+from ta_torch.learners.actions import ACTION_PREFERENCE, DEFAULT_CAP
+from ta_torch.learners.result import Logger, LowLevelResult, no_log
 from ta_torch.sim import N_ACTIONS
 
 BANNED = 1.0e9  # the value of the column that excluded actions land on

@@ -16,9 +16,9 @@ import pytest
 import torch
 
 import ta_torch.app
-import ta_torch.learners
+import ta_torch.learners.settings
 from ta_torch.abstract import AbstractQLearning
-from ta_torch.learners import LowLevelResult
+from ta_torch.learners.result import LowLevelResult
 
 TINY = ["track.tiles=SSLS", "partition=single", "grid.dx=0.25", "grid.dy=0.25", "threads=1", "tensorboard=false",
         "eval.max_steps=300", "abstract=qlearning", "abstract.n_cars=64", "abstract.explore_cars=64", "abstract.explore_steps=200"]
@@ -128,7 +128,7 @@ def test_non_finite_values_stop_the_run_at_their_stage(tmp_path, monkeypatch, st
     if stage == "abstract":
         monkeypatch.setattr(AbstractQLearning, "learn", _nan_completion(AbstractQLearning.learn))
     else:
-        monkeypatch.setattr(ta_torch.learners.QLearning, "learn", _nan_learn)
+        monkeypatch.setattr(ta_torch.learners.settings.QLearning, "learn", _nan_learn)
     with pytest.raises(FloatingPointError, match=match):
         run(tmp_path, "nan", LEARNERS[learner] + overrides)
     out = tmp_path / "nan" / "run"

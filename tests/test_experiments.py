@@ -326,7 +326,7 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
          learner="ValueIteration", config=None, sizes=None, **extra) -> None:
     """A results.json: ``flat``/``hrl`` are (steps or None, CPU s[, library CPU s[, model CPU s]]); ``sizes``:
     (library bytes, option model bytes)."""
-    cfg = {} if seed is None else {"seed": seed, "low_level": {"_target_": f"ta_torch.learners.{learner}",
+    cfg = {} if seed is None else {"seed": seed, "low_level": {"_target_": f"ta_torch.learners.settings.{learner}",
                                                                **({"seed": seed} if learner == "QLearning" else {})}}
     results = {"track": tiles, **extra, "config": {**cfg, **(config or {})}}
     if flat is not None:

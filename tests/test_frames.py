@@ -10,7 +10,7 @@ from libraries import random_library
 from ta_torch.domain import TrackDomain
 from ta_torch.evaluate import FlatController
 from ta_torch.frames import TrackFrames, recode_action
-from ta_torch.learners.base import greedy
+from ta_torch.learners.actions import greedy
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.partition import Partition
 from ta_torch.sim import HEADING_STEP, STRAIGHT_ON, TrackSim

@@ -9,8 +9,8 @@ from reference_sim import replay_trajectory
 from ta_torch.domain import ACTIONS, GridSpacing, OptionDomain, TrackDomain, stall_mask
 from ta_torch.evaluate import FlatController, drive
 from ta_torch.grid import interpolate
-from ta_torch.learners import QLearning, ValueIteration
-from ta_torch.learners.base import DEFAULT_CAP, node_stall_mask
+from ta_torch.learners.actions import DEFAULT_CAP, node_stall_mask
+from ta_torch.learners.settings import QLearning, ValueIteration
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.track import make_track
 
@@ -258,7 +258,7 @@ def test_successor_values_give_the_action_costs():
 def test_greedy_breaks_ties_and_masks_as_a_plain_argmin():
     """``greedy`` (min's indices, masked_fill) picks what a plain ``torch.where`` mask and ``argmin`` pick, ties,
     stopped cars and infinite costs included."""
-    from ta_torch.learners.base import ACTION_PREFERENCE, greedy
+    from ta_torch.learners.actions import ACTION_PREFERENCE, greedy
 
     gen = torch.Generator().manual_seed(0)
     costs = torch.randint(0, 3, (5000, 9), generator=gen).float()

@@ -10,7 +10,7 @@ import pytest
 
 from ta_torch.abstract import AbstractQLearning
 from ta_torch.domain import GridSpacing, TrackDomain
-from ta_torch.learners import QLearning, ValueIteration
+from ta_torch.learners.settings import QLearning, ValueIteration
 from ta_torch.memory import MemoryBudgetError, check_memory, flat_bytes, library_bytes, stored_sets_bytes
 from ta_torch.partition import Partition
 from ta_torch.sim import N_ACTIONS

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from ta_torch.domain import GridSpacing, OptionDomain
-from ta_torch.learners import ValueIteration
-from ta_torch.learners.base import greedy
+from ta_torch.learners.actions import greedy
+from ta_torch.learners.settings import ValueIteration
 from ta_torch.learners.value_iteration import value_iteration
 from ta_torch.options import (
     AirportsPolicy,

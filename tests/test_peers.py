@@ -142,8 +142,8 @@ def _csv(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-VI = {"seed": 0, "low_level": {"_target_": "ta_torch.learners.ValueIteration", "max_sweeps": 500}}
-QL = {"seed": 0, "low_level": {"_target_": "ta_torch.learners.QLearning", "seed": 0}}
+VI = {"seed": 0, "low_level": {"_target_": "ta_torch.learners.settings.ValueIteration", "max_sweeps": 500}}
+QL = {"seed": 0, "low_level": {"_target_": "ta_torch.learners.settings.QLearning", "seed": 0}}
 
 
 def test_peers_report_writes_one_table_of_every_method(tmp_path):

@@ -13,8 +13,8 @@ import ta_torch.learners.qlearning as ql
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, OptionDomain
 from ta_torch.grid import interpolate
-from ta_torch.learners import QLearning, ValueIteration
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, greedy
+from ta_torch.learners.actions import ACTION_PREFERENCE, DEFAULT_CAP, greedy
+from ta_torch.learners.settings import QLearning, ValueIteration
 from ta_torch.option_model import entry_band
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS

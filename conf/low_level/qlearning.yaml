@@ -1,4 +1,4 @@
-_target_: ta_torch.learners.QLearning
+_target_: ta_torch.learners.settings.QLearning
 # the flat baseline
 n_cars: 4096         # cars simulated at once
 steps_per_tile: 150  # curriculum: batched steps per tile (a turn gets ~2.5x), the frontier moving from the last tile to tile 0

@@ -1,4 +1,4 @@
-_target_: ta_torch.learners.ValueIteration
+_target_: ta_torch.learners.settings.ValueIteration
 max_sweeps: 300      # per block (a tile of the track, or an option frame)
 tol: 0.001           # steps: stop a block when no value moves more than this
 chunk_nodes: 16384   # nodes per Gauss-Seidel chunk at most (memory bound; see value_iteration.CHUNK_FLOATS)

@@ -39,10 +39,11 @@ from ta_torch import fused
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.errors import check_rates
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import no_log, torch_threads
+from ta_torch.learners.result import no_log
 from ta_torch.options import OptionExecutor, OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import StepResult, start_states
+from ta_torch.threads import torch_threads
 from ta_torch.track import Track
 
 

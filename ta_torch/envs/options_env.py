@@ -63,7 +63,7 @@ def load_library_file(path: str | Path) -> OptionLibrary:
 
 def learn_tiny_library() -> OptionLibrary:
     from ta_torch.domain import GridSpacing
-    from ta_torch.learners import ValueIteration
+    from ta_torch.learners.settings import ValueIteration
     from ta_torch.options import learn_library
     from ta_torch.partition import Partition, PseudoReward
 

@@ -41,7 +41,8 @@ import torch.nn.functional as F
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import stall_mask
 from ta_torch.grid import Corners, entry_sums
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log, node_stall_mask
+from ta_torch.learners.actions import ACTION_PREFERENCE, DEFAULT_CAP, node_stall_mask
+from ta_torch.learners.result import Logger, LowLevelResult, no_log
 from ta_torch.sim import MAX_SPEED, N_ACTIONS
 
 KNOWN_WEIGHT = 1e-6  # a point is known when its known corners carry more than this share of its weight

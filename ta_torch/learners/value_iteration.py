@@ -50,8 +50,10 @@ from dataclasses import dataclass
 import torch
 
 from ta_torch.checkpoint import Checkpoint
-from ta_torch.learners.base import ACTION_PREFERENCE, DEFAULT_CAP, Logger, LowLevelResult, no_log, single_threaded_ops
+from ta_torch.learners.actions import ACTION_PREFERENCE, DEFAULT_CAP
+from ta_torch.learners.result import Logger, LowLevelResult, no_log
 from ta_torch.sim import N_ACTIONS
+from ta_torch.threads import single_threaded_ops
 
 BANNED = 1.0e9  # the value of the row that excluded actions read
 CHUNK_FLOATS = 1 << 18  # values per chunk at most with ``stops_first`` (1 MiB: 7 positions of 100 goals)
@@ -406,7 +408,7 @@ def goal_free_values(domain, max_sweeps: int = 300, tol: float = 1e-3, chunk_nod
 
 def value_iteration(domain, *args, **kwargs) -> LowLevelResult:
     """Solve a domain by value iteration (``_value_iteration``), with torch ops on one thread
-    (``learners.base.single_threaded_ops``: its slabs are small)."""
+    (``threads.single_threaded_ops``: its slabs are small)."""
     with single_threaded_ops():
         return _value_iteration(domain, *args, **kwargs)
 
