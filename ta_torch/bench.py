@@ -310,7 +310,7 @@ def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, rep
     SPEC grid's live nodes, against the same options as action costs."""
     from ta_torch.domain import GridSpacing, live_nodes
     from ta_torch.frames import TrackFrames
-    from ta_torch.learners.value_iteration import BANNED, successor_rows
+    from ta_torch.learners.vi_sweep import BANNED, successor_rows
     from ta_torch.options import OptionExecutor, OptionLibrary, OptionSet, SuccessorPolicy, Table
     from ta_torch.partition import Partition, PseudoReward
 

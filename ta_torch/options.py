@@ -34,7 +34,8 @@ from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.grid import Corners, PlanarLocator, UniformGrid
 from ta_torch.learners.actions import DEFAULT_CAP, greedy
 from ta_torch.learners.result import Logger, no_log
-from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows
+from ta_torch.learners.value_iteration import goal_free_values
+from ta_torch.learners.vi_sweep import BANNED, FixedActions, successor_rows
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS, SPEED_STEP, STRAIGHT_ON, StepResult, TrackSim
 from ta_torch.threads import map_workers, single_threaded_ops

@@ -204,16 +204,15 @@ def test_stopped_nodes_first_needs_fewer_sweeps_on_the_spec_grid():
 
 @pytest.mark.parametrize("mirrored", [False, True])
 def test_stopped_backups_are_the_full_backups_of_stopped_nodes(mirrored):
-    """``_stopped`` gives a position's stopped nodes bit for bit what ``_optimize`` gives them, policy and true
-    costs, in both frames."""
-    import importlib
+    """``optimize_stopped`` gives a position's stopped nodes bit for bit what ``optimize`` gives them, policy and
+    true costs, in both frames."""
+    import ta_torch.learners.vi_sweep as sweep
 
-    vi = importlib.import_module("ta_torch.learners.value_iteration")
     gen = torch.Generator().manual_seed(3)
     p, h, s, g = 3, 8, 4, 5
     u = (torch.rand(p, h, s, 2 * g, generator=gen) * 20).round() / 4  # quarter steps: many exact ties
-    full = vi._optimize(u, g, vi._Speeds(s), True, mirrored)
-    stopped = vi._stopped(u[:, :, 1], g, True, mirrored)
+    full = sweep.optimize(u, g, sweep.Speeds(s), True, mirrored)
+    stopped = sweep.optimize_stopped(u[:, :, 1], g, True, mirrored)
     assert torch.equal(stopped, full[:, :, 0])
 
 
@@ -225,14 +224,15 @@ def test_the_crash_rows_a_chunk_finds_are_the_moves_that_crash():
     from ta_torch.sim import option_step
 
     vi = importlib.import_module("ta_torch.learners.value_iteration")
+    sweep = importlib.import_module("ta_torch.learners.vi_sweep")
     domain = OptionDomain(True, COARSE, Partition(2, 1, 1), PseudoReward())
     block = domain.blocks()[0]
     n_h, n_s = vi.grid_shape(domain)
     rows = vi.step_rows(domain, block.state, block.tile)
     where = torch.full((domain.n_nodes,), -1, dtype=torch.long)
     where[block.nodes] = torch.arange(len(block.nodes))
-    chunk = vi._Chunk(block.nodes, rows, where, n_h * n_s, domain.n_nodes + domain.n_terminal + 1, 1, None, False,
-                      n_h, n_s, False)
+    chunk = sweep.Chunk(block.nodes, rows, where, n_h * n_s, domain.n_nodes + domain.n_terminal + 1, 1, None, False,
+                        n_h, n_s, False)
     found = torch.cat([gr.rows[gr.crash_rows] for gr in chunk.groups]).sort().values
     keep = torch.full((len(block.nodes),), vi.KEEP, dtype=torch.long)
     crashed = option_step(block.state, keep, True).crashed & (block.state[:, 3] > 0)
@@ -242,7 +242,7 @@ def test_the_crash_rows_a_chunk_finds_are_the_moves_that_crash():
 
 def test_successor_values_give_the_action_costs():
     """``q[g, n, a] = min(1 + U[row(n, a), g], cap)``: the successor table holds what the action costs held."""
-    from ta_torch.learners.value_iteration import BANNED, successor_rows
+    from ta_torch.learners.vi_sweep import BANNED, successor_rows
 
     domain = OptionDomain(True, COARSE, Partition(2, 1, 1), PseudoReward())
     result = ValueIteration().learn(domain, true_values=True)

@@ -119,7 +119,7 @@ def test_airports_hand_over_to_the_fine_option_near_the_exit(kind):
 def test_airports_values_are_those_of_the_policy_they_run():
     """Beyond the band the fine options take their coarse option's greedy action at every node: their values and true
     costs there are that action's cost, ``1 + U[row(n, a)]`` (a one-step check of the composite policy)."""
-    from ta_torch.learners.value_iteration import successor_rows
+    from ta_torch.learners.vi_sweep import successor_rows
 
     domain = OptionDomain(False, COARSE, AIRPORTS, PseudoReward())
     coarse_domain = OptionDomain(False, COARSE, AIRPORTS.coarse(), PseudoReward())
@@ -239,7 +239,7 @@ def test_successor_action_rows_match_every_nodes_successors():
     """``successor_action_rows`` (the held nodes' successors only) gives what every node's successors, the nodes not
     held set to the banned node, give: the cap row where the table holds no successor."""
     from ta_torch import options
-    from ta_torch.learners.value_iteration import successor_rows
+    from ta_torch.learners.vi_sweep import successor_rows
     from ta_torch.options import successor_action_rows
 
     library = options.random_library(GridSpacing(dx=0.25, dy=0.25), Partition(3, 2, 1), torch.Generator().manual_seed(5))

@@ -9,9 +9,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-import ta_torch.learners.qlearning as ql
+import ta_torch.learners.q_tables as qt
 from ta_torch.checkpoint import Checkpoint
-from ta_torch.domain import GridSpacing, OptionDomain
+from ta_torch.domain import GridSpacing, OptionDomain, stall_mask
 from ta_torch.grid import interpolate
 from ta_torch.learners.actions import ACTION_PREFERENCE, DEFAULT_CAP, greedy
 from ta_torch.learners.settings import QLearning, ValueIteration
@@ -23,14 +23,14 @@ A = N_ACTIONS
 CAP = DEFAULT_CAP
 
 
-def _tables(m: int, g: int, seed: int, seen_share: float = 0.5) -> ql._NodeTables:
+def _tables(m: int, g: int, seed: int, seen_share: float = 0.5) -> qt.NodeTables:
     """Tables over ``m`` nodes (the first ``m // 5`` stopped) with random known entries and consistent node values."""
     gen = torch.Generator().manual_seed(seed)
     speed = torch.where(torch.arange(m) < m // 5, 0.0, 0.2).double()
-    t = ql._NodeTables(torch.zeros(m, A, g), torch.zeros(m, A, g), torch.zeros(m, A, dtype=torch.bool),
-                   torch.full((m, g), ql.UNKNOWN_ACTION, dtype=torch.uint8), torch.zeros(m, g), torch.zeros(m, g),
-                   torch.full((m, g), float("inf")), torch.full((m, g), float("inf")), torch.zeros(m, dtype=torch.bool),
-                   ql.stall_mask(speed))
+    t = qt.NodeTables(torch.zeros(m, A, g), torch.zeros(m, A, g), torch.zeros(m, A, dtype=torch.bool),
+                  torch.full((m, g), qt.UNKNOWN_ACTION, dtype=torch.uint8), torch.zeros(m, g), torch.zeros(m, g),
+                  torch.full((m, g), float("inf")), torch.full((m, g), float("inf")), torch.zeros(m, dtype=torch.bool),
+                  stall_mask(speed))
     t.seen[:] = (torch.rand(m, A, generator=gen) < seen_share) & ~t.banned
     # values on a coarse lattice, so that exact ties between actions occur
     t.q[:] = torch.where(t.seen[:, :, None], torch.randint(1, 6, (m, A, g), generator=gen).float(), 0.0)
@@ -41,13 +41,13 @@ def _tables(m: int, g: int, seed: int, seen_share: float = 0.5) -> ql._NodeTable
     return t
 
 
-def _blank_unknown(t: ql._NodeTables) -> None:
+def _blank_unknown(t: qt.NodeTables) -> None:
     unknown = ~t.known
     t.v[unknown], t.v_true[unknown], t.shifted[unknown], t.second[unknown] = 0.0, 0.0, float("inf"), float("inf")
-    t.best[unknown] = ql.UNKNOWN_ACTION
+    t.best[unknown] = qt.UNKNOWN_ACTION
 
 
-def _node_values_from_scratch(t: ql._NodeTables) -> dict[str, torch.Tensor]:
+def _node_values_from_scratch(t: qt.NodeTables) -> dict[str, torch.Tensor]:
     """Every node's greedy action and values, compared afresh over its known allowed actions."""
     shifted = (t.q - ACTION_PREFERENCE[None, :, None]).masked_fill((t.banned | ~t.seen)[:, :, None], float("inf"))
     key, best = shifted.min(1)
@@ -55,11 +55,11 @@ def _node_values_from_scratch(t: ql._NodeTables) -> dict[str, torch.Tensor]:
     out = {"known": known, "best": best.to(torch.uint8), "shifted": key,
            "second": shifted.scatter(1, best[:, None], float("inf")).amin(1),
            "v": t.q.gather(1, best[:, None]).squeeze(1), "v_true": t.q_true.gather(1, best[:, None]).squeeze(1)}
-    out["best"][~known], out["v"][~known], out["v_true"][~known] = ql.UNKNOWN_ACTION, 0.0, 0.0
+    out["best"][~known], out["v"][~known], out["v_true"][~known] = qt.UNKNOWN_ACTION, 0.0, 0.0
     return out
 
 
-def _assert_node_values_exact(t: ql._NodeTables) -> None:
+def _assert_node_values_exact(t: qt.NodeTables) -> None:
     ref = _node_values_from_scratch(t)
     bound = ref.pop("second")
     for name, want in ref.items():
@@ -67,7 +67,7 @@ def _assert_node_values_exact(t: ql._NodeTables) -> None:
     assert bool((t.second <= bound).all())  # a lower bound of the other actions' least key
 
 
-def _batch(t: ql._NodeTables, n_cars: int, seed: int):
+def _batch(t: qt.NodeTables, n_cars: int, seed: int):
     """A batch of contributions with many repeated entries: cars at corners of few nodes, allowed actions."""
     gen = torch.Generator().manual_seed(seed)
     m, _, g = t.q.shape
@@ -111,9 +111,9 @@ def test_all_goal_update_equals_per_goal_updates():
     entry, weight, car, td, target = _batch(t, 120, seed=3)
     singles = []
     for j in range(g):
-        s = ql._NodeTables(t.q[:, :, j:j + 1].clone(), t.q_true[:, :, j:j + 1].clone(), t.seen.clone(),
-                       t.best[:, j:j + 1].clone(), t.v[:, j:j + 1].clone(), t.v_true[:, j:j + 1].clone(),
-                       t.shifted[:, j:j + 1].clone(), t.second[:, j:j + 1].clone(), t.known.clone(), t.banned)
+        s = qt.NodeTables(t.q[:, :, j:j + 1].clone(), t.q_true[:, :, j:j + 1].clone(), t.seen.clone(),
+                      t.best[:, j:j + 1].clone(), t.v[:, j:j + 1].clone(), t.v_true[:, j:j + 1].clone(),
+                      t.shifted[:, j:j + 1].clone(), t.second[:, j:j + 1].clone(), t.known.clone(), t.banned)
         s.update(entry, weight, car, [x[:, j:j + 1] for x in td], [x[:, j:j + 1] for x in target], 0.5, CAP)
         singles.append(s)
     t.update(entry, weight, car, td, target, 0.5, CAP)
@@ -125,14 +125,14 @@ def test_all_goal_update_equals_per_goal_updates():
 def test_node_values_stay_exact_through_learning(monkeypatch, starts):
     # the incremental node values equal a comparison of every node's actions afresh, after every update
     checked = []
-    absorb = ql._NodeTables.absorb
+    absorb = qt.NodeTables.absorb
 
     def absorb_and_check(self, entry, new, new_true):
         absorb(self, entry, new, new_true)
         _assert_node_values_exact(self)
         checked.append(len(entry))
 
-    monkeypatch.setattr(ql._NodeTables, "absorb", absorb_and_check)
+    monkeypatch.setattr(qt.NodeTables, "absorb", absorb_and_check)
     domain = OptionDomain(False, GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1), PseudoReward())
     QLearning(n_cars=256, n_steps=30, steps_per_tile=20, starts=starts, sweeps=2, rollout_len=2, bootstrap="nodes",
               seed=4).learn(domain, True)

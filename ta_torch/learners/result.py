@@ -19,7 +19,7 @@ class LowLevelResult:
             ``None`` where it equals the policy's own value (the flat baseline: no pseudo-reward).
         stats: counters for reports (sweeps or updates, car steps, ...).
         successor: ``(M, G)`` float32 successor-state values ``U`` (value iteration): ``q[g, n, a]`` is
-            ``min(1 + U[row(n, a), g], cap)`` (``learners.value_iteration.successor_rows``), or None.
+            ``min(1 + U[row(n, a), g], cap)`` (``learners.vi_sweep.successor_rows``), or None.
     """
 
     def __init__(self, q: torch.Tensor | None, v_true: torch.Tensor | None, stats: dict | None = None,
