@@ -43,7 +43,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ta_torch.evaluate import regret, speedup
-from ta_torch.track import STANDARD_TRACKS, closes
+from ta_torch.random_track import closes
+from ta_torch.track import STANDARD_TRACKS
 
 log = logging.getLogger("ta_torch.report")
 

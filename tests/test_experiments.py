@@ -24,13 +24,14 @@ from hydra.utils import instantiate
 import ta_torch.app
 import ta_torch.config
 import ta_torch.memory
-import ta_torch.track
+import ta_torch.random_track
 from ta_torch.app import plan
 from ta_torch.callbacks import LibraryWarmup, SweepReport, job_configs, sweep_jobs, swept_keys
 from ta_torch.experiment import library_need
 from ta_torch.partition import Airports, Partition
+from ta_torch.random_track import closes
 from ta_torch.report import load_jobs, main, percentile, write_report
-from ta_torch.track import STANDARD_TRACKS, closes
+from ta_torch.track import STANDARD_TRACKS
 
 EXPERIMENTS = sorted(p.stem for p in (Path(ta_torch.app.CONF_DIR) / "experiment").glob("*.yaml"))
 TINY = ["partition=single", "grid.dx=0.25", "grid.dy=0.25", "threads=1", "tensorboard=false", "figures=false"]
@@ -188,7 +189,7 @@ def test_random_track_config_resolves_its_tiles(compose):
     cfg = compose(["track=random", "track.n_tiles=12", "track.seed=3"], hydra_config=False)
     p = plan(cfg)
     assert p.track.name == "random_12_3" and p.track.n_tiles == 12
-    assert cfg.track.tiles == ta_torch.track.random_tiles(12, 3)
+    assert cfg.track.tiles == ta_torch.random_track.random_tiles(12, 3)
     # the launchers pickle the resolvers with the config: they must pickle by name
     cloudpickle = pytest.importorskip("cloudpickle")  # what joblib's loky workers pickle with
     for dumps in (pickle.dumps, cloudpickle.dumps):

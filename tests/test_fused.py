@@ -16,7 +16,8 @@ from ta_torch.bench import sample_cars
 from ta_torch.frames import TrackFrames
 from ta_torch.options import OptionExecutor, interpolate_rows
 from ta_torch.partition import Partition
-from ta_torch.track import random_track, standard_track
+from ta_torch.random_track import random_track
+from ta_torch.track import standard_track
 
 pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed or TA_TORCH_FUSED=0")
 

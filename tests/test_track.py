@@ -1,5 +1,5 @@
-"""Tracks (SPEC section 2): the standard tracks, validation errors, step invariants on random tracks, and the random
-track generator (``random_tiles``): every track it draws passes ``make_track``."""
+"""Tracks (SPEC section 2): the standard tracks, validation errors, step invariants on random tile strings, and the
+overlap check against a torch reference (the random track generator: ``test_random_track.py``)."""
 
 from __future__ import annotations
 
@@ -15,17 +15,7 @@ from reference_sim import step as ref_step
 
 import ta_torch.track as track_module
 from ta_torch.sim import TrackSim
-from ta_torch.track import (
-    STANDARD_TRACKS,
-    TrackError,
-    closes,
-    first_cover_overlap,
-    lap_exists,
-    make_track,
-    random_tiles,
-    random_track,
-    standard_track,
-)
+from ta_torch.track import STANDARD_TRACKS, TrackError, make_track, standard_track
 
 DEG10 = math.radians(10)
 
@@ -129,99 +119,10 @@ def test_step_invariants_on_random_tracks(tiles, start_deg, cars):
         assert (crashed, finished, k_new) == (want.outcome == CRASH, want.finished, want.k), (m, rows[m], want)
 
 
-# ---- random tracks (track.random_tiles) ----
-
-@settings(max_examples=30, deadline=None, derandomize=True, database=None)
-@given(n=st.integers(1, 60), seed=st.integers(-10**6, 10**6), closed=st.sampled_from([None, False, True]))
-def test_random_tracks_pass_the_same_validation_as_hand_written_ones(n, seed, closed):
-    if closed and not lap_exists(n):
-        with pytest.raises(TrackError, match=f"track.closed=true: no closed track has {n} tiles"):
-            random_tiles(n, seed, closed)
-        return
-    tiles = random_tiles(n, seed, closed)
-    assert len(tiles) == n and set(tiles) <= set("SLR")  # n_tiles is honoured
-    track = make_track(tiles, closed=closed)  # raises on an overlap, or on a lap that does not close
-    assert closed is None or track.closed is closed
-    assert random_tiles(n, seed, closed) == tiles  # the same seed gives the same track
-    assert first_cover_overlap(tiles) is None
-
-
-@settings(max_examples=60, deadline=None, derandomize=True, database=None)
-@given(tiles=st.text(alphabet="SLR", min_size=2, max_size=14))
-def test_the_cell_cover_never_misses_an_overlap(tiles):
-    """The generator's fast check is complete: whatever ``make_track`` calls an overlap, the cover calls one too."""
-    try:
-        make_track(tiles)
-    except TrackError as error:
-        if "overlap" in str(error):
-            assert first_cover_overlap(tiles) is not None
-        return
-    assert first_cover_overlap(tiles) is None or "L" in tiles or "R" in tiles  # straights' covers are exact
-
-
-def test_the_cell_cover_accepts_the_standard_tracks():
-    assert all(first_cover_overlap(tiles) is None for tiles in STANDARD_TRACKS.values())
-    assert first_cover_overlap("LLLLL") == (0, 4)
-
-
-def test_laps_exist_for_even_lengths_from_four():
-    table = track_module._closing_table(100)  # exact at the start pose for every length up to 100
-    closing = [n for n in range(1, 101) if track_module._closing_weight(table, (0, 0, 0), n) > 0]
-    assert closing == list(range(4, 101, 2))
-    assert [n for n in range(1, 13) if lap_exists(n)] == [4, 6, 8, 10, 12]
-
-
-def test_random_tracks_mix_tiles_like_the_standard_tracks():
-    """About three straights in four (m1-m4: 83 of 100), both turn directions, laps and courses under closed=None,
-    and tracks of different lengths are not prefixes of each other."""
-    courses = "".join(random_tiles(40, seed, False) for seed in range(20))
-    laps = "".join(random_tiles(40, seed, True) for seed in range(20))
-    for tiles in (courses, laps):
-        assert 0.6 <= tiles.count("S") / len(tiles) <= 0.9 and tiles.count("L") > 20 and tiles.count("R") > 20
-    kinds = {closes(random_tiles(24, seed)) for seed in range(10)}
-    assert kinds == {True, False}
-    assert all(not random_tiles(40, seed, False).startswith(random_tiles(20, seed, False)) for seed in range(5))
-    assert random_track(12, 3).name == "random_12_3" and random_track(12, 3).tiles == random_tiles(12, 3)
-
-
-@pytest.mark.parametrize(("args", "match"), [
-    ((0, 1), r"track\.n_tiles must be a whole number from 1 to 100; got 0"),
-    ((101, 1), r"track\.n_tiles must be a whole number from 1 to 100; got 101"),
-    (("40", 1), r"track\.n_tiles must be a whole number from 1 to 100; got '40'"),
-    ((True, 1), r"track\.n_tiles must be a whole number"),
-    ((40, 1.5), r"track\.seed must be a whole number; got 1\.5"),
-    ((40, 1, "yes"), r"track\.closed must be true, false or null; got 'yes'"),
-    ((13, 1, True), r"no closed track has 13 tiles \(a lap has an even number of tiles, 4 or more\)"),
-])
-def test_random_track_arguments_are_checked(args, match):
-    with pytest.raises(TrackError, match=match):
-        random_tiles(*args)
-
-
-def test_a_lap_the_generator_cannot_draw_is_a_clear_error(monkeypatch):
-    monkeypatch.setattr(track_module, "_draw_tiles", lambda *a, **k: None)  # every attempt gets stuck
-    with pytest.raises(TrackError, match=r"could not draw a closed track of 40 tiles without overlaps in 50 attempts "
-                                         r"\(track\.seed=7\); try another track\.seed"):
-        random_tiles(40, 7, True)
-
-
-def test_a_string_make_track_refuses_is_redrawn(monkeypatch):
-    """The final validation is make_track's: a draw it refuses is never returned (here: every first draw)."""
-    real, calls = track_module._draw_tiles, []
-
-    def first_draw_overlaps(*args, **kwargs):
-        calls.append(1)
-        return "LLLLL" if len(calls) == 1 else real(*args, **kwargs)
-
-    monkeypatch.setattr(track_module, "_draw_tiles", first_draw_overlaps)
-    tiles = random_tiles(5, 3, False)
-    assert len(calls) == 2 and tiles != "LLLLL" and make_track(tiles)
-
-
 def _first_overlap_reference(tiles: str) -> tuple[int, int, tuple[float, float]] | None:
     """The overlap check as it was written in torch (one pair at a time), the reference for the numpy one."""
-    entries, _ = track_module._lay(tiles, track_module.Pose(0.0, 0.0, 0.0))
-    samples = {t: torch.from_numpy(track_module._sample_interior(t)) for t in set(tiles)}
+    entries, _ = track_module.lay_tiles(tiles, track_module.Pose(0.0, 0.0, 0.0))
+    samples = {t: torch.from_numpy(track_module.sample_interior(t)) for t in set(tiles)}
     table = track_module.Track(tiles, entries[0], False, tuple(entries), entries[0], "").tile_table()
     boxes = []
     for t, pose in zip(tiles, entries, strict=True):
@@ -252,10 +153,10 @@ def _first_overlap_reference(tiles: str) -> tuple[int, int, tuple[float, float]]
 @settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(tiles=st.text(alphabet="SLR", min_size=2, max_size=30))
 def test_overlap_check_matches_the_torch_reference(tiles):
-    entries, _ = track_module._lay(tiles, track_module.Pose(0.0, 0.0, 0.0))
+    entries, _ = track_module.lay_tiles(tiles, track_module.Pose(0.0, 0.0, 0.0))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the reference's many tiny torch ops crawl with a contended thread pool
     try:
-        assert track_module._first_overlap(tiles, entries) == _first_overlap_reference(tiles)
+        assert track_module.first_overlap(tiles, entries) == _first_overlap_reference(tiles)
     finally:
         torch.set_num_threads(threads)

@@ -1,4 +1,4 @@
-# A random track (track.random_tiles): ta-torch track=random track.n_tiles=40 track.seed=7 [track.closed=true]
+# A random track (random_track.random_tiles): ta-torch track=random track.n_tiles=40 track.seed=7 [track.closed=true]
 # The same n_tiles, seed and closed give the same tiles; no two tiles overlap; about 3 straights in 4 on an open
 # course (laps need more turns to close in exactly n_tiles tiles). Laps have an even number of tiles, 4 or more.
 name: random_${.n_tiles}_${.seed}
