@@ -39,9 +39,14 @@ def learned(tiles: str, learner: str, seed: int = 0):
 
 
 def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
-    """Broken on purpose by freezing value iteration's true costs at their start values: they are then no longer
-    the steps an option takes. Down the middle of a straight at top speed, the centre goal's option goes straight
-    on: from x it takes ``floor((1 - x) / 0.4) + 1`` steps, exactly, and every node on its way is a grid node."""
+    """Broken on purpose by freezing value iteration's true costs at their start values (an option's then start at
+    the goal-free cost, the fewest steps to leave the tile, and stay there): they are then no longer the steps an
+    option takes where it must go out of its way. Down the middle of a straight at top speed, the centre goal's
+    option goes straight on: from x it takes ``floor((1 - x) / 0.4) + 1`` steps, exactly, and every node on its way
+    is a grid node (the goal-free cost too, so this part alone cannot tell frozen true costs apart). The right
+    third's option from the left edge of the lane (y = 0.4, top speed) must cross 0.57 m to y < -1/6: three steps,
+    turning 10, 20 and 30 degrees, carry it 0.4 (sin 10 + sin 20 + sin 30) = 0.41 m sideways, so it takes at least
+    4 steps where straight on leaves in 3; run on the track it does cross, and its true cost says so."""
     opts = small_library().sets["S"]
     grid = opts.grid
     x = torch.arange(0.0, 1.0001, 0.1, dtype=torch.float64)
@@ -52,6 +57,14 @@ def test_option_true_costs_are_the_steps_their_policy_takes_on_a_straight():
     want = torch.floor((1.0 - x + 1e-9) / 0.4) + 1
     got = opts.true_costs_all_goals(local)[:, centre].double()  # at nodes: the stored values themselves
     assert torch.allclose(got, want, atol=1e-3), (got, want)
+    right = 0  # goal cell 0: u < -1/6 m
+    start = torch.tensor([[0.0, 0.4, 0.0, 0.4]], dtype=torch.float64)  # a node; straight on leaves in 3 steps
+    track = make_track("SSS", closed=False)
+    run = run_options(OptionExecutor(small_library(), TrackFrames(track)), start.clone(),
+                      torch.zeros(1, dtype=torch.long), torch.full((1,), right), 100)
+    assert int(run.tile[0]) == 1 and float(run.state[0, 1]) < -1 / 6 and int(run.steps[0]) >= 4  # it crossed
+    cost = float(opts.true_costs_all_goals(start)[0, right])
+    assert cost > 3.5 and abs(cost - int(run.steps[0])) < 1, (cost, run.steps)  # frozen: 3, the goal-free cost
 
 
 def test_option_true_costs_are_the_steps_the_options_take_when_run_on_the_track():
