@@ -39,7 +39,7 @@ from ta_torch.option_learning import learn_library
 from ta_torch.options import OptionLibrary
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.policy import ControllerSettings
-from ta_torch.random_track import random_track
+from ta_torch.random_tracks import random_track
 from ta_torch.stages import AbstractRun, FlatResult, HRLLap, flat_lap, hrl_lap, learn_flat
 from ta_torch.track import STANDARD_TRACKS, Track, make_track, standard_track
 

@@ -51,7 +51,6 @@ from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain, live_nodes
 from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.grid import UniformGrid, interpolate
-from ta_torch.learners.base import single_threaded_ops
 from ta_torch.learners.qlearning import q_learning
 from ta_torch.learners.value_iteration import BANNED, successor_rows, value_iteration
 from ta_torch.library import load_library_file
@@ -60,6 +59,7 @@ from ta_torch.option_tables import SuccessorPolicy, Table
 from ta_torch.options import OptionLibrary, OptionSet
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.sim import HEADING_STEP, N_ACTIONS, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
+from ta_torch.threads import single_threaded_ops
 from ta_torch.track import STANDARD_TRACKS, Track, standard_track
 
 SIZES = (1, 1024, 65536, 262144)

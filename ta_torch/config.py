@@ -16,7 +16,8 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from ta_torch.track import random_tiles, standard_track_tiles
+from ta_torch.random_tracks import random_tiles
+from ta_torch.track import standard_track_tiles
 
 CONF_DIR = str(Path(str(files("ta_torch.conf"))).resolve())  # a resource folder, found without importing it
 

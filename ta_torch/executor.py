@@ -10,7 +10,7 @@ import torch
 from ta_torch.frames import TrackFrames, recode_action
 from ta_torch.fused import FusedStep
 from ta_torch.fused import available as fused_available
-from ta_torch.learners.base import greedy
+from ta_torch.learners.actions import greedy
 from ta_torch.merged import MergedTables
 from ta_torch.options import OptionLibrary
 from ta_torch.sim import N_ACTIONS, SPEED_STEP, STRAIGHT_ON, StepResult, TrackSim

@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 import ta_torch.fused_kernels as kernels
-from ta_torch.learners.base import DEFAULT_CAP
+from ta_torch.learners.actions import DEFAULT_CAP
 from ta_torch.sim import StepResult
 from ta_torch.track import TileRows
 

@@ -12,12 +12,14 @@ from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing, OptionDomain, live_nodes, progress
 from ta_torch.errors import ConfigError
 from ta_torch.grid import UniformGrid
-from ta_torch.learners.base import DEFAULT_CAP, Logger, greedy, map_workers, no_log, single_threaded_ops
+from ta_torch.learners.actions import DEFAULT_CAP, greedy
+from ta_torch.learners.result import Logger, no_log
 from ta_torch.learners.value_iteration import BANNED, FixedActions, goal_free_values, successor_rows, value_iteration
 from ta_torch.option_tables import ActionPolicy, AirportsPolicy, SuccessorPolicy, Table
 from ta_torch.options import TILE_KINDS, OptionLibrary, OptionSet
 from ta_torch.partition import Airports, Partition, PseudoReward
 from ta_torch.sim import N_ACTIONS
+from ta_torch.threads import map_workers, single_threaded_ops
 
 
 def band_positions(grid: UniformGrid, is_turn: bool, band: float) -> torch.Tensor:

@@ -39,7 +39,6 @@ import torch
 import ta_torch.sim
 from ta_torch.executor import OptionExecutor, OptionRun, run_options
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import map_workers, single_threaded_ops
 from ta_torch.library import library_fingerprint
 from ta_torch.model_keys import (
     Rows,
@@ -53,6 +52,7 @@ from ta_torch.model_keys import (
 from ta_torch.options import OptionLibrary
 from ta_torch.sim import SPEED_STEP, STRAIGHT_ON
 from ta_torch.store import Kind, StoreError, read_header, read_tensors, write
+from ta_torch.threads import map_workers, single_threaded_ops
 from ta_torch.track import exit_frame, make_track, tile_margin
 
 # 6: one outcome code, end states as the next tile's node and an offset, compressed; 5: options never speed up

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import torch
 
 from ta_torch.grid import UniformGrid
-from ta_torch.learners.base import DEFAULT_CAP
+from ta_torch.learners.actions import DEFAULT_CAP
 from ta_torch.learners.value_iteration import successor_rows
 from ta_torch.sim import N_ACTIONS
 

@@ -18,7 +18,7 @@ import torch
 
 from ta_torch.domain import GridSpacing
 from ta_torch.grid import UniformGrid
-from ta_torch.learners.base import greedy
+from ta_torch.learners.actions import greedy
 from ta_torch.merged import MergedTables
 from ta_torch.option_tables import ActionPolicy, Policy, Table, interpolate_rows
 from ta_torch.partition import Partition, PseudoReward

@@ -22,7 +22,7 @@ from ta_torch.abstract import AbstractDP
 from ta_torch.config import CONF_DIR
 from ta_torch.domain import GridSpacing
 from ta_torch.evaluate import drive
-from ta_torch.learners.base import DEFAULT_CAP
+from ta_torch.learners.actions import DEFAULT_CAP
 from ta_torch.library import load_library, read_metadata
 from ta_torch.option_model import CONTEXTS, build_tables
 from ta_torch.option_tables import SuccessorPolicy

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 from hydra.utils import instantiate
-from ta_torch.random_track import random_tiles
 
 import ta_torch
 from ta_torch import api, experiment, stages
+from ta_torch.random_tracks import random_tiles
 from ta_torch.track import TrackError
 
 ROOT = Path(__file__).resolve().parents[1]

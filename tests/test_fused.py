@@ -23,8 +23,9 @@ from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.option_tables import interpolate_rows
 from ta_torch.partition import Partition
+from ta_torch.random_tracks import random_track
 from ta_torch.sim import HEADING_STEP, wrap_index
-from ta_torch.track import make_track, random_track, standard_track
+from ta_torch.track import make_track, standard_track
 
 numba = pytest.importorskip("numba")
 pytestmark = pytest.mark.skipif(not fused.available(), reason="numba is not installed or TA_TORCH_FUSED=0")

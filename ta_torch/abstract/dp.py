@@ -25,12 +25,13 @@ import torch
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
 from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import no_log, torch_threads
+from ta_torch.learners.result import no_log
 from ta_torch.model_keys import decode_state, first_of_each, snap
 from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, going_on, tile_context
 from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
+from ta_torch.threads import torch_threads
 from ta_torch.track import Track
 
 

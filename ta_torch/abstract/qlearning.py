@@ -40,10 +40,11 @@ from ta_torch.abstract.steps import Cars, Steps, make_steps, option_scores
 from ta_torch.errors import check_rates
 from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
-from ta_torch.learners.base import no_log, torch_threads
+from ta_torch.learners.result import no_log
 from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
+from ta_torch.threads import torch_threads
 from ta_torch.track import Track
 
 
