@@ -8,8 +8,8 @@ Measures, in one run and on one machine:
 3. interpolation queries per second: ``ta_torch.grid`` (locate + interpolate) against
    ``torch.nn.functional.grid_sample`` on the same 3-D grid and queries;
 4. Algorithm 1 (the paper's abstract learner, options running on the track) on m4: car-steps per second of the
-   whole learner beside the simulator's at the same number of cars, with its batched step compiled
-   (``ta_torch.fused``) and on its torch path (``fused.disabled``), on the run's ``--threads``
+   whole learner beside the simulator's at the same number of cars, with its batched step on the compiled path
+   (numba, ``ta_torch.fused``) and on its torch path (``fused.disabled``), on the run's ``--threads``
    (``--no-algorithm1`` skips it);
 5. environment steps per second of the Gymnasium racecar on m4 with 1,024 cars (``--envs``): the vector
    environment (``make_vec(..., vectorization_mode="vector_entry_point")``, one batched step) against

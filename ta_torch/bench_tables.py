@@ -12,7 +12,7 @@ def _fmt(value: float | None, suffix: str = "") -> str:
 def markdown(results: dict[str, Any]) -> str:
     parts = []
     if "sim" in results or "scalar" in results:
-        lines = ["| benchmark | N | eager | compiled |", "|---|---:|---:|---:|"]
+        lines = ["| benchmark | N | eager | torch.compile |", "|---|---:|---:|---:|"]
         for row in results.get("sim", {}).get("results", []):
             lines.append(f"| TrackSim.step on m4, car-steps/s | {row['n']:,} | {_fmt(row['eager_car_steps_per_s'])} "
                          f"| {_fmt(row['compiled_car_steps_per_s'])} |")
@@ -37,7 +37,7 @@ def markdown(results: dict[str, Any]) -> str:
             f"| ratio ta_torch / grid_sample | {_fmt(interp['ratio'], 'x')} |"]))
     if "algorithm1" in results:
         a1 = results["algorithm1"]
-        compiled = " (compiled step)" if a1["compiled"] else ""
+        compiled = " (compiled path, numba)" if a1["compiled"] else ""
         parts.append("\n".join([
             f"| Algorithm 1 on m4, {a1['library']} library, {a1['threads']} thread(s) | N | car-steps/s |",
             "|---|---:|---:|",
@@ -47,7 +47,7 @@ def markdown(results: dict[str, Any]) -> str:
             + f"{_fmt(a1['algorithm1_torch_car_steps_per_s'])} |",
             f"| TrackSim.step alone | {a1['n']:,} | {_fmt(a1['sim_car_steps_per_s'])} |",
             f"| Algorithm 1 / simulator | {a1['n']:,} | {_fmt(a1['ratio'], 'x')} |",
-            f"| compiled / torch path | {a1['n']:,} | {_fmt(a1['compiled_over_torch'], 'x')} |"]))
+            f"| compiled path (numba) / torch path | {a1['n']:,} | {_fmt(a1['compiled_over_torch'], 'x')} |"]))
     if "envs" in results:
         envs = results["envs"]
         parts.append("\n".join([

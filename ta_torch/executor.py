@@ -23,7 +23,7 @@ class OptionExecutor:
     Attributes:
         kind_of_tile: ``(K,)`` bool, True on turns (the "L" set); turn_code: the same as long.
         merged: the library's ``merged.MergedTables`` on a track of both tile types (where they support it), else None.
-        fused: the compiled step (``fused.FusedStep``) where merged tables and numba run it, else None.
+        fused: the compiled path's step (numba, ``fused.FusedStep``) where merged tables and numba run it, else None.
     """
 
     def __init__(self, library: OptionLibrary, frames: TrackFrames):
@@ -73,7 +73,7 @@ class OptionExecutor:
         look-ahead (``TrackSim.crash_ahead``) simulated only where it matters: each car acts as if speeding up
         straight on were safe, and the stopped cars that chose it and crashed choose again without it, from the
         same action costs, and step again (the look-ahead would have said exactly that; any other choice is the
-        same with or without it). Fused into one compiled loop over cars where it can be (``ta_torch.fused``)."""
+        same with or without it). Fused into one numba-compiled loop over cars where it can be (``ta_torch.fused``)."""
         if self.fused is not None:
             return self.fused(state, tile, goal)
         local = self.frames.to_local(state, tile)

@@ -185,7 +185,7 @@ class AbstractRun:
             model and reading the library.
         model_info: how the option model was obtained (None: the learner reads none).
         read_s: reading (checking, decompressing) the library's tables the stage uses; warm_up_s: loading the
-            compiled steps (``ta_torch.fused``), both before the stage is timed.
+            compiled path (numba, ``ta_torch.fused``), both before the stage is timed.
     """
 
     track: Track
@@ -209,7 +209,7 @@ def learn_abstract(track: Track, library: OptionLibrary, abstract: AbstractLearn
             loaded); None: the option model is built in memory.
     """
     abstract = AbstractDP() if abstract is None else abstract
-    # the compiled steps loaded (compiled, the first time on a machine) before the option model and the abstract
+    # the compiled path (numba) loaded (compiled, the first time on a machine) before the option model and the abstract
     # stage are timed, and after the library, so that compiling does not add to the memory of learning it
     warm_up_s = fused.warm_up()
     model, model_info = option_model(track, library, abstract, library_file, workers=workers)

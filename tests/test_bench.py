@@ -67,7 +67,7 @@ def test_bench_quick_smoke(tmp_path, capsys):
     assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
     assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
-    compiled = " (compiled step)" if a1["compiled"] else ""
+    compiled = " (compiled path, numba)" if a1["compiled"] else ""
     assert f"| AbstractQLearning.learn, explore phase{compiled} | 32 |" in table
     assert "| the same on its torch path (fused.disabled) | 32 |" in table
     assert "OptionExecutor.act on m4" in table
