@@ -4,8 +4,8 @@ The configs sit in ``conf/`` at the top of the checkout and are installed with t
 (``pyproject.toml`` maps the folder), so an editable install, ``pip install .`` and a wheel all find them, from
 any working directory. ``conf/track/m*.yaml`` name a standard track and read its tiles from
 ``track.STANDARD_TRACKS`` through the resolver ``${ta_torch.standard_tiles:<name>}``; ``conf/track/random.yaml`` draws
-its tiles through ``${ta_torch.random_tiles:<n_tiles>,<seed>,<closed>}`` (``track.random_tiles``, cached: the config
-reads the tiles more than once). Both are registered on import.
+its tiles through ``${ta_torch.random_tiles:<n_tiles>,<seed>,<closed>}`` (``random_tracks.random_tiles``, cached: the
+config reads the tiles more than once). Both are registered on import.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ OmegaConf.register_new_resolver("ta_torch.standard_tiles", standard_track_tiles,
 
 @functools.lru_cache(maxsize=256)
 def cached_random_tiles(n_tiles: int, seed: int, closed: bool | None = None) -> str:
-    """``track.random_tiles``, cached (a module-level name, so that Hydra's launchers can pickle the resolver)."""
+    """``random_tracks.random_tiles``, cached (a module-level name, so that Hydra's launchers can pickle the
+    resolver)."""
     return random_tiles(n_tiles, seed, closed)
 
 

@@ -3,9 +3,9 @@ where torch runs some forty tensor operations a step, each a pass over memory. T
 ``ta_torch.fused_kernels``; this module binds them to an executor and a learner.
 
 ``FusedStep`` is ``OptionExecutor.step`` for a library whose two option sets act on successor values in one merged
-numbering (``options.MergedTables``): per car, in one pass, its option-frame state (``frames.TrackFrames.to_local``),
+numbering (``merged.MergedTables``): per car, in one pass, its option-frame state (``frames.TrackFrames.to_local``),
 its grid corners (``grid.PlanarLocator``), the nine interpolated action costs ``min(1 + U, cap)`` of its option
-(``options.successor_costs``), the greedy action with the stall rule (``learners.base.greedy``), recoded for a
+(``option_tables.successor_costs``), the greedy action with the stall rule (``learners.actions.greedy``), recoded for a
 mirrored tile (``frames.recode_action``), the track step (``sim.track_step``) and, for a stopped car whose speeding
 up straight on crashed, the choice without it and the step again. ``AlgorithmOne`` is the rest of
 ``abstract.qlearning._Run``'s step: the entering cars' cells, true costs and scores, the completion update (the

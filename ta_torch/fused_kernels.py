@@ -103,7 +103,7 @@ def track_step(sim, n_tiles, x, y, h, v, k, action, out_state, out_tile, out_cod
 
 
 @_njit
-def choose(costs, stopped, unsafe):  # learners.base.greedy with domain.stall_mask: the first minimum
+def choose(costs, stopped, unsafe):  # learners.actions.greedy with domain.stall_mask: the first minimum
     best, best_value = 0, np.float32(np.inf)
     for a in range(9):
         value = costs[a]
@@ -169,7 +169,7 @@ def executor_step(state, tile, goal, poses, sim, turn_code, low, spacing, column
             local = to_local(poses, k, x, y, h, v)
             nodes, w = locate(local, turn_code[k], low, spacing, columns, exact, node_offset)
             weights = (np.float32(w[0]), np.float32(w[1]), np.float32(w[2]), np.float32(w[3]))
-            # options.successor_costs: min(1 + U, cap) weighted, summed over the corners in order
+            # option_tables.successor_costs: min(1 + U, cap) weighted, summed over the corners in order
             g = goal[i]
             for a in range(9):
                 total = np.float32(0.0)
@@ -205,7 +205,7 @@ def exit_cell(poses, turn_code, k, x, y, h, v, n_u, n_h, n_v):
 def true_costs_into(poses, turn_code, k, x, y, h, v, low, spacing, columns, exact, node_offset, true_rows, v_true,
                     out):
     """OptionExecutor.true_costs of one car in tile ``k``: every option's interpolated true cost into ``out (G,)``,
-    the weighted corner rows summed in order (options.interpolate_rows)."""
+    the weighted corner rows summed in order (option_tables.interpolate_rows)."""
     nodes, w = locate(to_local(poses, k, x, y, h, v), turn_code[k], low, spacing, columns, exact, node_offset)
     w0, w1, w2, w3 = np.float32(w[0]), np.float32(w[1]), np.float32(w[2]), np.float32(w[3])
     r0, r1, r2, r3 = true_rows[nodes[0]], true_rows[nodes[1]], true_rows[nodes[2]], true_rows[nodes[3]]

@@ -33,7 +33,7 @@ def band_positions(grid: UniformGrid, is_turn: bool, band: float) -> torch.Tenso
 
 def coarse_actions(grid: UniformGrid, succ: torch.Tensor, live: torch.Tensor, chunk: int = 8192) -> torch.Tensor:
     """``(M, G_c)`` uint8: the greedy action of each coarse option at every node, the way execution picks it at a node
-    (``learners.base.greedy`` on its action costs, never staying stopped)."""
+    (``learners.actions.greedy`` on its action costs, never staying stopped)."""
     m, g = succ.shape
     rows = successor_rows(torch.arange(m), grid.size[2], grid.size[3], banned=m)
     ext = torch.cat([succ, torch.full((1, g), BANNED)])
@@ -100,7 +100,7 @@ def learn_library(spacing: GridSpacing, partition: Partition, pseudo: PseudoRewa
     Value iteration's sets keep successor values (``SuccessorPolicy``), other learners' their action costs
     (``ActionPolicy``); an ``Airports`` partition gives an airports set (``AirportsPolicy``), by value iteration.
     ``checkpoint`` (a ``checkpoint.Checkpoint``): each option set checkpoints beside it and a killed run resumes.
-    ``workers`` > 1 learns the two sets side by side (each on one thread: ``learners.base.single_threaded_ops``);
+    ``workers`` > 1 learns the two sets side by side (each on one thread: ``threads.single_threaded_ops``);
     their CPU seconds are each thread's own, so ``stats["cpu_s"]`` is the same either way.
     """
     checkpoint = checkpoint or Checkpoint(None)

@@ -286,7 +286,7 @@ def _outside_next(end: torch.Tensor, turn: bool) -> torch.Tensor:
 
 def _run_recording(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor,
                    limit: torch.Tensor, turn: bool, record: bool):
-    """``options.run_options`` on a one- or two-tile context track, and, with ``record``, ``(N, 3)``: whether the run
+    """``executor.run_options`` on a one- or two-tile context track, and, with ``record``, ``(N, 3)``: whether the run
     ever crossed the exit edge onto a point outside a next straight, left or right turn, either finally or in the
     look-ahead a stopped car makes before speeding up straight on (``sim.TrackSim.crash_ahead``). On a finish context
     (one tile) every crossing finishes; a run with no such crossing drives the same on every context of its tile."""

@@ -61,7 +61,7 @@ class OptionSet:
     def greedy_actions(self, local: torch.Tensor, goal: torch.Tensor,
                        crash_ahead: torch.Tensor | None = None) -> torch.Tensor:
         """Option-frame actions ``(N,)`` of cars at option-frame states ``(N, 4)`` following options ``goal (N,)``:
-        greedy on the interpolated action costs, never staying stopped (``learners.base.greedy``)."""
+        greedy on the interpolated action costs, never staying stopped (``learners.actions.greedy``)."""
         return greedy(self.policy.costs(self.grid.locate(local), goal), local[:, 3], crash_ahead)
 
     def true_costs_all_goals(self, local: torch.Tensor) -> torch.Tensor:

@@ -9,7 +9,7 @@ mirrored, which is the SPEC's mirroring of the ``u`` and ``h`` blocks. (With an 
 boundary falls on ``h = 0``, a lattice heading; computing in the option frame keeps that case exact.)
 
 ``Airports`` is the same goal grid learned as an airports hierarchy (Moore and Baird 1999): the options of a coarser
-grid drive far from the exit, each fine option only the last ``band`` metres (``options.learn_library``).
+grid drive far from the exit, each fine option only the last ``band`` metres (``option_learning.learn_library``).
 """
 
 from __future__ import annotations

@@ -37,7 +37,7 @@ Beside the policy's own (pseudo-)costs the sweep carries the true cost of the gr
 ``V_true = 1 + P[a*] V_true`` with terminal cost 0 (SPEC section 4's second value).
 
 **Fixed actions.** ``fixed`` gives some positions an action per node and goal instead of the minimum (the airports
-library's far field follows its coarse options there, ``options.learn_library``): their values are the cost of that
+library's far field follows its coarse options there, ``option_learning.learn_library``): their values are the cost of that
 action, ``1 + U[row(n, a)]``, for the policy's costs and the true costs alike.
 """
 
