@@ -38,6 +38,7 @@ def test_the_api_defaults_are_the_clis_defaults():
 
 def test_the_package_exports_its_api_lazily():
     assert isinstance(ta_torch.__version__, str) and ta_torch.__version__
+    assert set(ta_torch.__all__) == {*api.__all__, "__version__"}  # the package exports exactly the API
     for name in ta_torch.__all__:
         assert getattr(ta_torch, name) is not None, name
     with pytest.raises(AttributeError, match="no attribute 'nope'"):

@@ -1,13 +1,5 @@
-"""Reports over a Hydra sweep: the paper's Tables 1-2, the coarseness study, transfer, the random-track benchmark,
-the paper's own pipeline and the deep-RL peers, each over any number of seeds.
-
-    python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer|transfer_random|paper_method|
-                              peers] [--baseline PATH ...]
-
-reads every ``results.json`` under the sweep directory (one per job) and writes, into that directory,
-``report_<kind>.md`` (Markdown tables, printed too), one CSV per table, ``jobs.csv`` (one row per job, every number
-the tables aggregate) and the kind's figure (``learners.png``, ``coarseness.png`` or ``transfer_random.png``; the
-peers report is one table, ``peers.csv``, without a figure).
+"""The command line of the reports, ``python -m ta_torch.report <multirun_dir> [--kind ...] [--baseline PATH ...]``
+(the package's docstring says what each kind writes).
 
 The report itself is ``ta_torch.report.write.write_report``.
 """
