@@ -135,7 +135,7 @@ def test_node_values_stay_exact_through_learning(monkeypatch, starts):
     monkeypatch.setattr(qt.NodeTables, "absorb", absorb_and_check)
     domain = OptionDomain(False, GridSpacing(dx=0.25, dy=0.25), Partition(2, 2, 1), PseudoReward())
     QLearning(n_cars=256, n_steps=30, steps_per_tile=20, starts=starts, sweeps=2, rollout_len=2, bootstrap="nodes",
-              seed=4).learn(domain, True)
+              seed=4, options={}).learn(domain, True)  # these settings on the option domain too
     assert len(checked) >= 50 and sum(checked) > 5000
 
 

@@ -52,6 +52,11 @@ class ValueIteration:
         return value_iteration(domain, true_values=true_values, log=log, checkpoint=checkpoint, **self.sweep_args())
 
 
+# The settings the option library replaces (config low_level=qlearning, ``options:``): exploring starts from every
+# (node, action) pair, one step each, with value iteration's operator, so both learners share a fixed point.
+OPTION_SETTINGS = {"n_cars": 4096, "starts": "nodes", "sweeps": 6, "rollout_len": 1, "alpha": 1.0, "bootstrap": "nodes"}
+
+
 @dataclass
 class QLearning:
     """Epsilon-greedy batched Q-learning on interpolated Q-grids (see ``q_learning``).
@@ -75,7 +80,7 @@ class QLearning:
     shuffle: float = 0.1
     bootstrap: str = "actions"
     seed: int = 0
-    options: dict = field(default_factory=dict)
+    options: dict = field(default_factory=lambda: dict(OPTION_SETTINGS))
 
     def __post_init__(self):
         if not isinstance(self.options, dict):  # a Hydra DictConfig
