@@ -3,6 +3,7 @@ mixed tile types) and ``run_options`` (options run until their cars leave their 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import torch
@@ -130,13 +131,16 @@ class OptionRun(NamedTuple):
 
 
 def run_options(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tensor, goal: torch.Tensor,
-                step_limit: torch.Tensor | int) -> OptionRun:
+                step_limit: torch.Tensor | int,
+                before_step: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], None] | None = None) -> OptionRun:
     """Run option ``goal (N,)`` of each car on the executor's track until it leaves its tile, finishes, or is cut
     off (a loop over time, batched over the cars still running).
 
     Args:
         step_limit: ``(N,)`` or one number: a car still in its option after this many steps is cut off
             (0: not run at all).
+        before_step: called before each step as ``before_step(idx (M,), state (M, 4), tile (M,))`` with the cars
+            still running (their indices into the batch, their states and tiles); it only observes.
     """
     n = state.shape[0]
     limit = torch.as_tensor(step_limit).expand(n)
@@ -149,6 +153,8 @@ def run_options(executor: OptionExecutor, state: torch.Tensor, tile: torch.Tenso
         if len(idx) == 0:
             break
         s, k = state.index_select(0, idx), tile.index_select(0, idx)
+        if before_step is not None:
+            before_step(idx, s, k)
         out = executor.step(s, k, goal.index_select(0, idx))
         state[idx], tile[idx] = out.state, out.tile
         steps[idx] += 1

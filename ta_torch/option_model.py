@@ -37,7 +37,7 @@ from pathlib import Path
 import torch
 
 import ta_torch.sim
-from ta_torch.executor import OptionExecutor, OptionRun, run_options
+from ta_torch.executor import OptionExecutor, run_options
 from ta_torch.frames import TrackFrames
 from ta_torch.library import library_fingerprint
 from ta_torch.model_keys import (
@@ -292,37 +292,23 @@ def _run_recording(executor: OptionExecutor, state: torch.Tensor, tile: torch.Te
     (one tile) every crossing finishes; a run with no such crossing drives the same on every context of its tile."""
     if not record:
         return run_options(executor, state, tile, goal, limit), None
-    n = state.shape[0]
-    illegal = torch.zeros(n, 3, dtype=torch.bool)
-    finished = torch.zeros(n, dtype=torch.bool)
-    steps = torch.zeros(n, dtype=torch.long)
-    state, tile = state.clone(), tile.clone()
-    idx = (limit > 0).nonzero().flatten()
-    active = limit > 0
+    illegal = torch.zeros(state.shape[0], 3, dtype=torch.bool)
     sim = executor.sim
-    for _ in range(int(limit.max()) if n else 0):  # a loop over time, batched over the cars still running
-        if len(idx) == 0:
-            break
-        s, k = state.index_select(0, idx), tile.index_select(0, idx)
+
+    def look_ahead(idx: torch.Tensor, s: torch.Tensor, k: torch.Tensor) -> None:
         stopped = (s[:, 3] < SPEED_STEP / 2).nonzero().flatten()
         if len(stopped):  # the look-ahead of stopped cars: does speeding up straight on cross the exit edge?
             probe = sim.step(s.index_select(0, stopped), k.index_select(0, stopped),
                              torch.full((len(stopped),), STRAIGHT_ON, dtype=torch.long))
             crossed = probe.finished.nonzero().flatten()
-            if len(crossed):
+            if len(crossed):  # distinct cars: a plain or-in
                 illegal[idx[stopped[crossed]]] |= _outside_next(probe.state[crossed], turn)
-        out = executor.step(s, k, goal.index_select(0, idx))
-        state[idx], tile[idx] = out.state, out.tile
-        steps[idx] += 1
-        finished[idx] = out.finished
-        done = out.advanced | out.finished
-        active[idx] = ~done
-        keep = ~done & (steps[idx] < limit[idx])
-        idx = idx[keep]
-    crossed = finished.nonzero().flatten()
+
+    run = run_options(executor, state, tile, goal, limit, before_step=look_ahead)
+    crossed = run.finished.nonzero().flatten()
     if len(crossed):
-        illegal[crossed] |= _outside_next(state[crossed], turn)
-    return OptionRun(state, tile, finished, active, steps), illegal
+        illegal[crossed] |= _outside_next(run.state[crossed], turn)
+    return run, illegal
 
 
 def build_tables(library: OptionLibrary, settings: ModelSettings, contexts, local: torch.Tensor | None = None,
