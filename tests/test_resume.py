@@ -15,7 +15,8 @@ import pytest
 COMMON = ["track.tiles=SSLSSRS", "grid.dx=0.125", "grid.dy=0.125", "stages.hrl=false", "tensorboard=false",
           "figures=false", "threads=1", "progress.every_s=0"]
 LEARNERS = {
-    "qlearning": ["low_level=qlearning", "low_level.n_cars=512", "low_level.n_steps=1500"],
+    "qlearning": ["low_level=qlearning", "low_level.n_cars=512", "low_level.steps_per_tile=50",
+                  "low_level.n_steps=500"],
     "value_iteration": ["low_level=value_iteration"],
 }
 
