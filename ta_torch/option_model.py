@@ -398,35 +398,39 @@ def model_dir(library_path: Path, library: OptionLibrary, settings: ModelSetting
     return library_path.parent / f"{library_path.stem}.model-{digest}"
 
 
-def obtain_model(directory: Path, library: OptionLibrary, settings: ModelSettings, contexts,
+def obtain_model(directory: Path | None, library: OptionLibrary, settings: ModelSettings, contexts,
                  log=lambda msg: None, workers: int = 1) -> tuple[dict[str, ContextModel], dict]:
-    """Load the tables of ``contexts`` from ``directory``, building (and saving) the missing ones.
+    """Load the tables of ``contexts`` from ``directory``, building (and saving) the missing ones; with ``directory``
+    None, build them all in memory and save nothing.
 
     Returns the tables and a summary: which contexts were built and loaded, the CPU and wall seconds the tables
     took to build (recorded in each file, so a loaded table still reports its cost), and their bytes on disk.
     """
-    directory = Path(directory)
-    fingerprint = library_fingerprint(library)
+    directory = None if directory is None else Path(directory)
+    fingerprint = None if directory is None else library_fingerprint(library)  # in memory: no file to key
     models, built, loaded = {}, [], []
     cpu, wall, size = 0.0, 0.0, 0
-    missing = [c for c in contexts if not (directory / f"{c}.safetensors").exists()]
+    missing = [c for c in contexts if directory is None or not (directory / f"{c}.safetensors").exists()]
     fresh = build_tables(library, settings, missing, workers=workers) if missing else {}
     for context in contexts:
-        path = directory / f"{context}.safetensors"
         if context in fresh:
             models[context], stats = fresh[context]
-            models[context].save(path, fingerprint, stats)
             built.append(context)
-            log(f"option model {context}: {stats['entries']} entry states x {library.n_goals} options in "
-                f"{stats['cpu_s']:.1f} s CPU, saved to {path}")
+            if directory is not None:
+                path = directory / f"{context}.safetensors"
+                models[context].save(path, fingerprint, stats)
+                size += path.stat().st_size
+                log(f"option model {context}: {stats['entries']} entry states x {library.n_goals} options in "
+                    f"{stats['cpu_s']:.1f} s CPU, saved to {path}")
         else:
+            path = directory / f"{context}.safetensors"
             models[context], stats = ContextModel.load(path, context, library, fingerprint, settings)
             loaded.append(context)
+            size += path.stat().st_size
         cpu += float(stats.get("cpu_s", 0.0))
         wall += float(stats.get("wall_s", 0.0))
-        size += path.stat().st_size
-    return models, {"dir": str(directory), "built": built, "loaded": loaded, "cpu_s": cpu, "wall_s": wall,
-                    "bytes": size}
+    return models, {"dir": None if directory is None else str(directory), "built": built, "loaded": loaded,
+                    "cpu_s": cpu, "wall_s": wall, "bytes": size}
 
 
 __all__ = [

@@ -29,7 +29,7 @@ from ta_torch.learners.result import Logger, no_log
 from ta_torch.learners.settings import ValueIteration
 from ta_torch.library import defining_metadata, library_name, load_library, save_library
 from ta_torch.option_learning import learn_library
-from ta_torch.option_model import build_tables, model_dir, obtain_model, track_contexts
+from ta_torch.option_model import model_dir, obtain_model, track_contexts
 from ta_torch.options import OptionLibrary, track_kinds
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import ControllerSettings, Decisions, HRLController
@@ -162,13 +162,8 @@ def option_model(track: Track, library: OptionLibrary, abstract: AbstractLearner
         return None, None
     contexts = track_contexts(track.tiles) if contexts is None else contexts
     workers = default_workers() if workers is None else workers
-    if path is None:
-        fresh = build_tables(library, settings, contexts, workers=workers)
-        cpu, wall = (sum(float(stats.get(key, 0.0)) for _, stats in fresh.values()) for key in ("cpu_s", "wall_s"))
-        return ({c: model for c, (model, _) in fresh.items()},
-                {"dir": None, "built": list(fresh), "loaded": [], "cpu_s": cpu, "wall_s": wall, "bytes": 0})
-    return obtain_model(model_dir(path, library, settings), library, settings, contexts, logger.info,
-                        workers=workers)
+    directory = None if path is None else model_dir(path, library, settings)
+    return obtain_model(directory, library, settings, contexts, logger.info, workers=workers)
 
 
 # --- the abstract stage and the hierarchical lap -------------------------------------------------------------------

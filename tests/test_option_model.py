@@ -74,6 +74,12 @@ def test_dp_with_stored_tables_equals_dp_simulating_and_simulates_nothing(tmp_pa
     again, info2 = obtain_model(tmp_path, library, settings, track_contexts(track.tiles))
     assert info2["loaded"] == info["built"] and info2["built"] == [] and info2["cpu_s"] == pytest.approx(info["cpu_s"])
     assert torch.equal(AbstractDP(samples_per_cell=2).learn(track, library, model=again).policy.completion, expected)
+    # in memory (no directory): the same tables built, nothing written
+    before = sorted(tmp_path.rglob("*"))
+    in_memory, info3 = obtain_model(None, library, settings, track_contexts(track.tiles))
+    assert info3["built"] == info["built"] and info3["loaded"] == [] and info3["dir"] is None and info3["bytes"] == 0
+    assert sorted(tmp_path.rglob("*")) == before
+    assert torch.equal(AbstractDP(samples_per_cell=2).learn(track, library, model=in_memory).policy.completion, expected)
 
 
 def test_a_model_of_other_settings_is_refused_by_the_learner_and_on_disk(tmp_path):
