@@ -8,6 +8,7 @@ defaults:
   - _self_
 
 seed: 0
+resume: true             # a run whose output folder holds a complete results.json for this config is not run again
 threads: null            # torch intra-op threads; null keeps torch's default
 stages:
   flat: true             # the flat baseline (learn + greedy lap)
@@ -59,3 +60,9 @@ hydra:
     subdir: ${hydra:job.num}_${hydra:job.override_dirname}
   job:
     chdir: false
+    config:
+      override_dirname:  # job folders named by what varies, without paths (a '/' would nest folders)
+        exclude_keys: [experiment, library.dir, library.path, checkpoint.dir, hydra.sweep.dir]
+  callbacks:
+    report:              # every sweep (-m) writes its report into the sweep folder when it ends (the experiments set kind)
+      _target_: ta_torch.callbacks.SweepReport

@@ -14,15 +14,33 @@ from ta_torch.config import CONF_DIR
 from ta_torch.errors import exit_on_user_error
 from ta_torch.experiment import plan, run
 
-__all__ = ["CONF_DIR", "main", "plan", "run"]
+__all__ = ["CONF_DIR", "main", "plan", "run", "summary"]
 
 
-def _summary(results: dict) -> dict:
-    summary = {k: results[k] for k in ("regret", "speedup") if k in results}
-    for stage in ("flat", "hrl", "peer"):
-        if stage in results:
-            summary[stage] = {k: results[stage][k] for k in ("steps", "finished", "cpu_s")}
-    return summary
+def _lap(result: dict) -> str:
+    return f"{result['steps']} steps" if result.get("finished") else "not finished"
+
+
+def summary(results: dict, out_dir: str) -> str:
+    """What a run prints at its end: each stage's lap and learning CPU, the regret and speed-up, and where its
+    outputs are. ``results`` as ``experiment.run`` returns them."""
+    lines = [f"ta-torch: {results.get('track', '?')}"
+             + (" (complete before: not run again; resume=false runs it again)" if results.get("reused") else "")]
+    if "flat" in results:
+        lines.append(f"  flat  lap {_lap(results['flat'])}, learned in {results['flat']['cpu_s']:.1f} s CPU")
+    if "hrl" in results:
+        hrl = results["hrl"]
+        lines.append(f"  hrl   lap {_lap(hrl)}, abstract stage {hrl['cpu_s']:.2f} s CPU, "
+                     f"lap controller {hrl.get('drive_cpu_s', float('nan')):.2f} s CPU")
+    if "peer" in results:
+        peer = results["peer"]
+        lines.append(f"  peer  lap {_lap(peer)}, trained in {peer['cpu_s']:.1f} s CPU")
+    if results.get("regret") is not None:
+        lines.append(f"  regret {100 * results['regret']:.1f}%")
+    if results.get("speedup") is not None:
+        lines.append(f"  speed-up {results['speedup']:.1f}x (flat CPU / abstract stage CPU)")
+    lines.append(f"  outputs: {out_dir}")
+    return "\n".join(lines)
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
@@ -36,7 +54,7 @@ def main(cfg: DictConfig) -> None:
         results = run(cfg, out_dir)
     else:
         results = exit_on_user_error(run, cfg, out_dir)
-    print(_summary(results))
+    print(summary(results, out_dir))
 
 
 if __name__ == "__main__":

@@ -29,19 +29,22 @@ STORE_KIND = Kind("checkpoint", FORMAT_VERSION, "checkpoint", "delete it to star
 
 
 class Checkpoint:
-    """One stage's checkpoint file; ``Checkpoint(None)`` checkpoints nothing."""
+    """One stage's checkpoint file; ``Checkpoint(None)`` checkpoints nothing. With ``resume=False`` the stage
+    starts afresh: an existing file is not read (and is replaced by the stage's first checkpoint)."""
 
-    def __init__(self, path: Path | None, every_s: float = 60.0, key: str = ""):
+    def __init__(self, path: Path | None, every_s: float = 60.0, key: str = "", resume: bool = True):
         self.path = None if path is None else Path(path)
         self.every_s = every_s
         self.key = key
+        self.resume = resume
         self._last = time.monotonic()
 
     def child(self, name: str) -> Checkpoint:
         """A checkpoint for a part of this stage (e.g. one option set), beside this one."""
         if self.path is None:
             return Checkpoint(None)
-        return Checkpoint(self.path.with_name(f"{self.path.stem}.{name}{self.path.suffix}"), self.every_s, self.key)
+        return Checkpoint(self.path.with_name(f"{self.path.stem}.{name}{self.path.suffix}"), self.every_s, self.key,
+                          self.resume)
 
     def due(self) -> bool:
         return self.path is not None and time.monotonic() - self._last >= self.every_s
@@ -55,7 +58,7 @@ class Checkpoint:
     def load(self) -> tuple[dict[str, torch.Tensor], dict] | None:
         """The saved tensors and counters, or None when there is no checkpoint; raises ``CheckpointError`` for a
         file that cannot be resumed from (unreadable, of another format or dynamics, or another run's)."""
-        if self.path is None or not self.path.exists():
+        if self.path is None or not self.resume or not self.path.exists():
             return None
         header = read_header(self.path, STORE_KIND)
         if header.metadata.get("key") != self.key:

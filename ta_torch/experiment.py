@@ -32,6 +32,7 @@ from ta_torch.io import atomic_write_json
 from ta_torch.memory import check_memory
 from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import ControllerSettings
+from ta_torch.resume import completed_results
 from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.stages import ObtainedLibrary, flat_lap, hrl_lap, learn_abstract, learn_flat
 from ta_torch.tb import Board
@@ -114,6 +115,9 @@ def plan(cfg: DictConfig) -> Plan:
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:
         check_positive_int("threads", cfg.threads)
+    resume = OmegaConf.select(cfg, "resume", default=True)
+    if not isinstance(resume, bool):
+        raise ConfigError(f"resume={resume!r}: must be true or false")
     library_path = _library_path(cfg, spacing, partition, pseudo, low_level) if stages.hrl else None
     check_memory(track if stages.flat else None, spacing, partition if stages.hrl else None,
                  learner=low_level, abstract=abstract, hrl_track=track)
@@ -161,7 +165,7 @@ def _checkpoint(cfg: DictConfig, name: str, key: dict) -> Checkpoint:
     key = {**key, "store": [CHECKPOINT_FORMAT, DYNAMICS_VERSION]}  # a new format or simulator: a new file name
     digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()[:12]
     return Checkpoint(Path(cfg.checkpoint.dir) / f"{name}-{digest}.safetensors", float(cfg.checkpoint.every_s),
-                      digest)
+                      digest, resume=bool(OmegaConf.select(cfg, "resume", default=True)))
 
 
 def _log_lap(board: Board, stage: str, lap) -> None:
@@ -217,9 +221,19 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
 
 
 def run(cfg: DictConfig, out_dir: Path | str) -> dict:
-    """Run the stages of ``cfg``; write results.json, trajectories and TensorBoard events into ``out_dir``."""
+    """Run the stages of ``cfg``; write results.json, trajectories and TensorBoard events into ``out_dir``.
+
+    With ``resume=true`` (the default) a run that already ended in ``out_dir`` with the same config is not run again:
+    its results are returned as they are, with ``"reused": True`` (``resume.completed_results``); a run killed
+    part-way resumes its long stages from their checkpoints. ``resume=false`` runs everything afresh."""
     out_dir = Path(out_dir)
     p = plan(cfg)
+    if OmegaConf.select(cfg, "resume", default=True):
+        done = completed_results(out_dir, cfg)
+        if done is not None:  # this run ended before (a sweep run again): its files are left as they are
+            log.info("%s is complete for this config: not run again (resume=false runs it again)",
+                     out_dir / "results.json")
+            return {**done, "reused": True}
     try:
         progress.configure(OmegaConf.select(cfg, "progress.every_s", default=progress.DEFAULT_EVERY_S))
     except ValueError as err:

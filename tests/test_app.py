@@ -9,7 +9,9 @@ import pytest
 from hydra import compose, initialize_config_dir
 from reference_sim import replay_trajectory
 
-from ta_torch.app import CONF_DIR, plan, run
+from ta_torch.app import CONF_DIR, plan, run, summary
+from ta_torch.errors import ConfigError
+from ta_torch.resume import completed_results
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
           for name in ("track", "low_level", "partition", "abstract", "peer", "method")}
@@ -71,6 +73,40 @@ def test_a_switched_off_stage_is_absent(tmp_path):
     results = run(cfg, tmp_path)
     assert "hrl" not in results and "regret" not in results and "speedup" not in results
     assert not (tmp_path / "trajectories" / "hrl.json").exists()
+
+
+def test_a_run_that_ended_is_not_run_again_for_the_same_config(tmp_path):
+    overrides = ["track.tiles=SSS", "stages.hrl=false", "tensorboard=false", *TINY]
+    first = run(_cfg(overrides), tmp_path)
+    stamp = (tmp_path / "results.json").stat().st_mtime_ns
+    again = run(_cfg(overrides), tmp_path)
+    assert again["reused"] and "reused" not in first and again["flat"] == first["flat"]
+    assert (tmp_path / "results.json").stat().st_mtime_ns == stamp  # the file was not written again
+    assert "complete before: not run again" in summary(again, str(tmp_path))
+    assert completed_results(tmp_path, _cfg([*overrides, "resume=false"])) is not None  # resume is not the run
+    assert completed_results(tmp_path, _cfg([*overrides, "grid.dv=0.2"])) is None  # another config
+    assert completed_results(tmp_path / "elsewhere", _cfg(overrides)) is None
+    fresh = run(_cfg([*overrides, "resume=false"]), tmp_path)
+    assert "reused" not in fresh and (tmp_path / "results.json").stat().st_mtime_ns > stamp
+    (tmp_path / "trajectories" / "flat.json").unlink()  # a run with a file missing is not complete
+    assert completed_results(tmp_path, _cfg(overrides)) is None
+    with pytest.raises(ConfigError, match="resume='maybe'"):
+        plan(_cfg([*overrides, "resume=maybe"]))
+
+
+def test_the_end_of_run_summary_is_short_and_rounded():
+    results = {"track": "SSLS", "flat": {"steps": 15, "finished": True, "cpu_s": 1.23456},
+               "hrl": {"steps": 19, "finished": True, "cpu_s": 0.031234, "drive_cpu_s": 0.17777},
+               "regret": 0.2105263, "speedup": 39.52345}
+    text = summary(results, "outputs/runs/x")
+    assert text.splitlines() == ["ta-torch: SSLS",
+                                 "  flat  lap 15 steps, learned in 1.2 s CPU",
+                                 "  hrl   lap 19 steps, abstract stage 0.03 s CPU, lap controller 0.18 s CPU",
+                                 "  regret 21.1%",
+                                 "  speed-up 39.5x (flat CPU / abstract stage CPU)",
+                                 "  outputs: outputs/runs/x"]
+    results["hrl"].update(finished=False, steps=None)
+    assert "hrl   lap not finished" in summary(results, "d")
 
 
 def test_transfer_reuses_the_library_without_relearning(tmp_path):

@@ -263,6 +263,32 @@ def test_two_job_joblib_sweep_and_its_report(tmp_path):
 
 
 @pytest.mark.slow
+def test_two_job_sweep_through_submitit_runs_reports_and_resumes(tmp_path):
+    """The cluster path: submitit's local executor runs each job in its own process as on SLURM (pickled task,
+    results read back by the submitting host). The warm-up learns the shared library first; run again, no job runs."""
+    sweep = tmp_path / "sweep"
+    args = ["-m", "hydra/launcher=submitit_local", "track.tiles=SS,SSS", *COARSE,
+            "+hydra.callbacks.library._target_=ta_torch.callbacks.LibraryWarmup",
+            f"library.dir={tmp_path / 'lib'}", f"hydra.sweep.dir={sweep}"]
+    proc = _sweep(args, cwd=tmp_path)
+    assert "library warm-up: learned" in proc.stdout + proc.stderr
+    jobs = load_jobs(sweep)
+    assert sorted(j.tiles for j in jobs) == ["SS", "SSS"]
+    for job in jobs:
+        assert job.results["flat"]["finished"] and job.results["hrl"]["finished"]
+        assert job.results["hrl"]["library"]["loaded"]  # learned once, by the warm-up
+        assert (job.path / "trajectories" / "hrl.json").exists()
+    assert list(sweep.glob(".submitit/*/*_result.pkl"))  # the jobs went through submitit
+    md = (sweep / "report_transfer.md").read_text()
+    assert "2 jobs with results" in md and "| SS | 2 |" in md and "| SSS | 3 |" in md
+    written = {j.path.name: (j.path / "results.json").stat().st_mtime_ns for j in jobs}
+    _sweep(args, cwd=tmp_path)
+    assert {j.path.name: (j.path / "results.json").stat().st_mtime_ns for j in load_jobs(sweep)} == written
+    logs = [(sweep / name / "app.log").read_text() for name in written]
+    assert all("not run again" in log for log in logs)
+
+
+@pytest.mark.slow
 def test_seeds_experiment_sweep_shares_one_library_and_reports_spread(tmp_path):
     sweep = tmp_path / "sweep"
     proc = _sweep(["+experiment=seeds", "track=m1", "seed=0,1", "method=flat,dp,dp_simulated", *COARSE,

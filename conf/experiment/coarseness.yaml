@@ -26,10 +26,6 @@ stages:
 
 hydra:
   mode: MULTIRUN
-  job:
-    config:
-      override_dirname:  # job folders named by what varies, without paths (a '/' would nest folders)
-        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
   sweep:
     dir: outputs/multirun/coarseness/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:

@@ -23,10 +23,6 @@ threads: 1
 
 hydra:
   mode: MULTIRUN
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
   sweep:
     dir: outputs/multirun/paper_method/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:

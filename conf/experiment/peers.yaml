@@ -23,10 +23,6 @@ threads: 1               # one torch thread per job; n_jobs jobs at once (keep t
 
 hydra:
   mode: MULTIRUN
-  job:
-    config:
-      override_dirname:  # job folders named by what varies, without paths (a '/' would nest folders)
-        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
   sweep:
     dir: outputs/multirun/peers/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:

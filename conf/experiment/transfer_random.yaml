@@ -21,10 +21,6 @@ threads: 1
 
 hydra:
   mode: MULTIRUN
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
   sweep:
     dir: outputs/multirun/transfer_random/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
