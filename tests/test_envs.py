@@ -137,6 +137,16 @@ def test_bad_arguments_name_the_argument():
         RacecarVectorEnv(4, autoreset_mode="disabled")
 
 
+@pytest.mark.parametrize("make", [lambda track: gym.make(RACECAR_ID, track=track),
+                                  lambda track: RacecarVectorEnv(2, track=track)], ids=["single", "vector"])
+def test_an_unknown_track_name_says_which_names_exist(make):
+    for name in ("mX", "m5", "random"):
+        with pytest.raises(EnvError, match=rf"unknown track name '{name}'; standard tracks are m1, m2, m3, m4, or "
+                                           r"pass a tile string like 'SSLS'"):
+            make(name)
+    assert make("m2").unwrapped.track.tiles == "SSSLSSRSSSSRSSLSSS"
+
+
 # ---- the vector environment ----
 
 def test_make_vec_returns_the_batched_vector_env_with_its_autoreset_mode():
@@ -188,7 +198,8 @@ def test_same_step_autoreset_returns_the_final_observation_in_info():
     even = np.arange(n) % 2 == 0
     assert terminated[even].all() and (reward == -1).all()
     assert np.array_equal(info["_final_obs"], even)
-    assert (info["final_obs"][even][:, 0] > 1.0).all()  # the last observation: past the finish line
+    assert all(info["final_obs"][i][0] > 1.0 for i in (0, 2))  # the last observation: past the finish line
+    assert info["final_obs"][1] is None and np.array_equal(info["final_info"]["finished"], even)
     assert np.array_equal(obs[even], first[even])  # already reset
 
 
@@ -256,3 +267,142 @@ def test_options_env_episode_costs_the_car_steps_and_reaches_the_finish(one_thre
             break
     assert terminated and obs["tile"] == 7 and total == -steps
     assert tiles == sorted(tiles)  # cars only move forward
+
+
+# ---- the vector environment against gymnasium.vector.SyncVectorEnv over the single one ----
+
+N_REF = 4
+
+
+def _ref_actions(t: int) -> np.ndarray:
+    """Car 0 speeds up straight on (finishes track ``S`` at its 4th step), car 1 stands still (truncated), car 2
+    turns left while speeding up (crashes into the wall at its 5th step), car 3 goes on at 0.3 m per step (finishes
+    at its 5th)."""
+    return np.array([SPEED_UP if t % 8 < 4 else KEEP, KEEP, 8, SPEED_UP if t % 8 < 3 else KEEP])
+
+
+def _assert_same_info(got: dict, want: dict, where) -> None:
+    """Equal keys, and every value of the same type, dtype and content (``final_obs``: arrays or None)."""
+    assert sorted(got) == sorted(want), where
+    for key, value in want.items():
+        if isinstance(value, dict):
+            _assert_same_info(got[key], value, (where, key))
+            continue
+        assert type(got[key]) is type(value) and got[key].dtype == value.dtype, (where, key, got[key], value)
+        if value.dtype == object:
+            assert all((a is None and b is None) or np.array_equal(a, b) for a, b in zip(got[key], value)), where
+        else:
+            assert np.array_equal(got[key], value), (where, key, got[key], value)
+
+
+def _reference_pair(mode: AutoresetMode, max_steps: int, n: int = N_REF):
+    from gymnasium.vector import SyncVectorEnv
+
+    def one():
+        return gym.make(RACECAR_ID, track="S", observation="global", max_episode_steps=max_steps)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # track S's tile-index bounds are equal, which the passive checker notes
+        sync = SyncVectorEnv([one] * n, autoreset_mode=mode)
+    return sync, RacecarVectorEnv(n, track="S", observation="global", max_episode_steps=max_steps,
+                                  autoreset_mode=mode)
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize("max_steps", [4, 6])  # 4: the finishing step is the last one, every car is done at once
+def test_vector_env_steps_and_infos_equal_sync_vector_env_over_the_single_env(mode, max_steps):
+    sync, vec = _reference_pair(mode, max_steps)
+    for where, (a, b) in (("reset", (sync.reset(seed=0), vec.reset(seed=0))),):
+        assert np.array_equal(a[0], b[0]) and _assert_same_info(b[1], a[1], where) is None
+    seen = set()
+    for t in range(12):
+        want, got = sync.step(_ref_actions(t)), vec.step(_ref_actions(t))
+        for k in range(4):  # obs, reward, terminated, truncated: values and dtypes
+            assert got[k].dtype == want[k].dtype and np.array_equal(got[k], want[k]), (t, k, got[k], want[k])
+        _assert_same_info(got[4], want[4], t)
+        info = want[4]
+        for part in (info, info.get("final_info", {})):
+            seen |= {name for name in ("crashed", "finished") if part.get(name, np.zeros(1, bool)).any()}
+        seen |= {"final_info"} & set(info) | ({"autoreset"} if (want[1] == 0).any() else set())
+        seen |= {"no crashed key"} if "crashed" not in info else set()
+    expected = {"finished", "autoreset" if mode == AutoresetMode.NEXT_STEP else "final_info"}
+    expected |= {"crashed"} if max_steps == 6 else {"no crashed key"}  # 4: car 2 is cut off before it crashes
+    assert expected <= seen, seen  # the cases did happen
+    mask = np.array([True, False, True, False])
+    want, got = sync.reset(options={"reset_mask": mask.copy()}), vec.reset(options={"reset_mask": mask.copy()})
+    assert np.array_equal(got[0], want[0])
+    _assert_same_info(got[1], want[1], "reset_mask")
+    for t in range(3):
+        want, got = sync.step(_ref_actions(t)), vec.step(_ref_actions(t))
+        assert all(np.array_equal(g, w) for g, w in zip(got[:4], want[:4])), t
+        _assert_same_info(got[4], want[4], ("after reset_mask", t))
+
+
+@pytest.mark.parametrize("mode", ["next_step", "same_step"])
+def test_reset_mask_resets_only_the_masked_cars(mode):
+    n = 6
+    env = RacecarVectorEnv(n, track="SSLS", observation="global", start="uniform", autoreset_mode=mode,
+                           max_episode_steps=3)
+    env.reset(seed=1)
+    for _ in range(3):  # every car is truncated at its 3rd step
+        env.step(np.full(n, KEEP))
+    before, steps = env.state.clone(), env.steps.clone()
+    mask = np.array([True, False, False, True, False, False])
+    obs, info = env.reset(options={"reset_mask": mask})
+    kept = torch.from_numpy(~mask)
+    assert torch.equal(env.state[kept], before[kept]) and torch.equal(env.steps[kept], steps[kept])
+    assert not torch.equal(env.state[~kept], before[~kept]) and (env.steps[~kept] == 0).all()
+    assert np.array_equal(info["_tile"], mask) and (info["tile"][~mask] == 0).all()
+    assert np.array_equal(obs[~mask], env.observer(before[kept], env.tile[kept]).numpy())
+    # next_step: the kept cars' pending autoreset stays (reward 0 on their next step), the reset cars move on
+    reward = env.step(np.full(n, KEEP))[1]
+    assert np.array_equal(reward, np.where(mask | (mode == "same_step"), -1.0, 0.0))
+    for bad, text in ((mask.astype(int), "numpy bool array of shape"), (mask[:3], r"shape \(6,\)"),
+                      (np.zeros(n, bool), "resets no car"), (mask.tolist(), "got list")):
+        with pytest.raises(EnvError, match=rf"options\['reset_mask'\].*{text}"):
+            env.reset(options={"reset_mask": bad})
+
+
+def test_unseeded_vector_envs_draw_fresh_starts_and_seeded_ones_repeat():
+    def starts(seed):
+        env = RacecarVectorEnv(8, track="SSLSSRSS", observation="global", start="uniform")
+        first, _ = env.reset(seed=seed)
+        again, _ = env.reset()  # carries on from the seeded draws
+        return first, again
+
+    unseeded = [starts(None)[0] for _ in range(2)]
+    assert not np.array_equal(*unseeded)
+    a, b = starts(7), starts(7)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and not np.array_equal(a[0], a[1])
+
+
+def test_rewards_are_float64_in_both_autoreset_modes():
+    for mode in ("next_step", "same_step"):
+        env = RacecarVectorEnv(2, track="S", max_episode_steps=2, autoreset_mode=mode)
+        env.reset(seed=0)
+        rewards = [env.step(np.full(2, KEEP))[1] for _ in range(3)]  # the 3rd: next_step's reset step (reward 0)
+        assert all(r.dtype == np.float64 for r in rewards), mode
+    assert rewards[-1].tolist() == [-1.0, -1.0]
+
+
+# ---- Stable-Baselines3 ----
+
+def test_sb3_vec_env_trains_ppo_and_works_under_vec_normalize():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+    from ta_torch.envs import sb3_vec_env
+
+    venv = sb3_vec_env("SS", 4, observation="local", start="uniform", max_episode_steps=50)
+    assert isinstance(venv, VecEnv) and venv.num_envs == 4 and venv.venv.track.tiles == "SS"
+    env = VecNormalize(venv)
+    model = PPO("MlpPolicy", env, n_steps=32, batch_size=64, n_epochs=1, policy_kwargs={"net_arch": [16]}, seed=0,
+                device="cpu")
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(256)
+    assert model.num_timesteps == 256 and len(venv.episode_lengths) > 0
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    assert env.obs_rms.count > 256 and np.abs(env.normalize_obs(venv.reset())).max() <= env.clip_obs
+    with pytest.raises(EnvError, match="unknown track name 'mX'"):
+        sb3_vec_env("mX", 2)

@@ -57,7 +57,10 @@ class EnvError(UserError, ValueError):
 
 
 def resolve_track(track: str | Track) -> Track:
-    """A ``Track``, a standard track's name (``m1``..``m4``) or any tile string -> a validated ``Track``."""
+    """A ``Track``, a standard track's name (``m1``..``m4``) or any tile string -> a validated ``Track``.
+
+    A string with anything but capital letters is taken for a name: an unknown one raises ``EnvError`` naming the
+    standard tracks; capital letters are tiles, and ``make_track`` names a letter other than S, L, R."""
     if isinstance(track, Track):
         return track
     if not isinstance(track, str):
@@ -65,6 +68,9 @@ def resolve_track(track: str | Track) -> Track:
                        f"got {track!r}")
     if track in STANDARD_TRACKS:
         return make_track(STANDARD_TRACKS[track], name=track)
+    if not (track.isalpha() and track.isupper()):  # a name, not tiles (make_track explains a wrong tile letter)
+        raise EnvError(f"unknown track name {track!r}; standard tracks are {', '.join(STANDARD_TRACKS)}, or pass a "
+                       f"tile string like 'SSLS'")
     return make_track(track)
 
 

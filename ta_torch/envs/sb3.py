@@ -5,6 +5,9 @@ SB3's ``VecEnv`` resets a finished environment in the same step and hands its la
 ``infos[i]["terminal_observation"]``, with ``infos[i]["TimeLimit.truncated"]`` True where the step limit cut the
 episode (DQN's replay buffer and PPO then bootstrap from it instead of treating it as terminal). That is
 Gymnasium's ``AutoresetMode.SAME_STEP``, which the wrapped ``RacecarVectorEnv`` runs in.
+
+SB3 takes no Gymnasium vector environment (``gymnasium.make_vec``'s is not a ``gymnasium.Env``, and SB3 then
+reports that it expected OpenAI Gym): build the SB3 one with ``sb3_vec_env``.
 """
 
 from __future__ import annotations
@@ -16,7 +19,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv
 
+from ta_torch.envs.observe import EnvError
 from ta_torch.envs.vector import RacecarVectorEnv
+from ta_torch.track import Track
 
 
 class RacecarSB3VecEnv(VecEnv):
@@ -55,7 +60,7 @@ class RacecarSB3VecEnv(VecEnv):
         if done.any():
             final = info["final_obs"]
             for i in np.flatnonzero(done):  # the finished episodes of this step only
-                infos[i] = {"terminal_observation": final[i], "TimeLimit.truncated": bool(truncated[i]),
+                infos[i] = {"terminal_observation": final[i], "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                             "episode": {"r": float(self._returns[i]), "l": int(self._lengths[i])}}
             self.episode_returns += self._returns[done].tolist()
             self.episode_lengths += self._lengths[done].tolist()
@@ -81,3 +86,11 @@ class RacecarSB3VecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None for _ in range(self.num_envs)]
+
+
+def sb3_vec_env(track: str | Track = "m1", num_envs: int = 16, **kwargs) -> RacecarSB3VecEnv:
+    """``num_envs`` cars on ``track`` as an SB3 ``VecEnv``, ready for ``PPO("MlpPolicy", venv)`` or
+    ``VecNormalize(venv)``. ``kwargs``: ``RacecarVectorEnv``'s ``observation``, ``start``, ``max_episode_steps``."""
+    if "autoreset_mode" in kwargs:
+        raise EnvError("sb3_vec_env runs the same_step autoreset mode that SB3 expects; drop autoreset_mode")
+    return RacecarSB3VecEnv(num_envs, track=track, **kwargs)
