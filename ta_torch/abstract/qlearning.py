@@ -47,6 +47,10 @@ from ta_torch.sim import start_states
 from ta_torch.threads import torch_threads
 from ta_torch.track import Track
 
+# the learning curve (``finishes``, ``car_steps_per_s``): a point at each of the first CURVE_STEPS batched steps, then
+# every CURVE_STEPS-th: a run of a few dozen steps draws a curve, a long one a point every CURVE_STEPS steps
+CURVE_STEPS = 100
+
 
 class EntryBuffers:
     """Up to ``size`` entry states of every (tile, cell) of a track, the first ones recorded as cars enter tiles, with
@@ -286,7 +290,7 @@ class _Run:
         st["options"] += ended
         st["car_steps"] += cars
         st["batched_steps"] += 1
-        if st["batched_steps"] % 100 == 0:
+        if st["batched_steps"] <= CURVE_STEPS or st["batched_steps"] % CURVE_STEPS == 0:
             self.log("finishes", st["finishes"], st["batched_steps"])
             self.log("car_steps_per_s", st["car_steps"] / (time.perf_counter() - self.t0), st["batched_steps"])
 
