@@ -34,7 +34,7 @@ from ta_torch.partition import Partition, PseudoReward
 from ta_torch.policy import ControllerSettings
 from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.stages import ObtainedLibrary, flat_lap, hrl_lap, learn_abstract, learn_flat
-from ta_torch.tb import Board
+from ta_torch.tb import Board, job_hparams
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
 log = logging.getLogger("ta_torch")
@@ -256,6 +256,6 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
             for name, fig in save_figures(p.track, laps, out_dir, decisions).items():
                 board.figure(f"figures/{name}", fig)
         results["config"] = OmegaConf.to_container(cfg, resolve=True)
-        board.final(results)
+        board.final(results, *job_hparams(cfg, out_dir))
     atomic_write_json(out_dir / "results.json", results)
     return results
