@@ -22,8 +22,9 @@ if TYPE_CHECKING:
 
 STAGES = ("flat", "hrl", "peer")
 # the metrics of every run's HParams entry, in table order; a run writes those it has (``final_metrics``)
-METRICS = (*(f"final/{s}_steps" for s in STAGES), "final/regret", "final/speedup",
-           *(f"final/{s}_cpu_s" for s in STAGES), *(f"final/{s}_finished" for s in STAGES))
+# (TensorBoard ticks the first five: the laps and CPU times of the flat baseline and the HRL stage, and the regret)
+METRICS = ("final/flat_steps", "final/hrl_steps", "final/flat_cpu_s", "final/hrl_cpu_s", "final/regret",
+           "final/speedup", "final/peer_steps", "final/peer_cpu_s", *(f"final/{s}_finished" for s in STAGES))
 HPARAMS_RUN = "hparams"  # the subdirectory of tb/ that holds the HParams session and its metric values
 # overrides that say where files go or what is printed, never what is computed: not hyper-parameters
 NOT_HPARAMS = ("library.dir", "checkpoint", "progress", "tensorboard", "figures")
@@ -48,14 +49,15 @@ def final_metrics(results: dict) -> dict[str, float]:
     return metrics
 
 
-def hparams_summaries(hparams: dict[str, HParam], domains: dict[str, list] | None = None,
+def hparams_summaries(hparams: dict[str, HParam], domains: dict[str, list | None] | None = None,
                       metrics: Iterable[str] = METRICS) -> list:
-    """The three HParams summaries of a session: the experiment (every hparam with its discrete domain, marked
-    ``differs`` where the domain has more than one value, and the declared ``metrics``), the session's values and
-    its end.
+    """The three HParams summaries of a session: the experiment (every hparam, those of ``domains`` with their
+    values as a discrete domain and marked ``differs`` where it has more than one, and the declared ``metrics``),
+    the session's values and its end.
 
-    ``domains[name]`` lists the values ``name`` takes in the sweep; a name without one has its own value only. A
-    number is a float to TensorBoard, a bool a bool, anything else its string.
+    ``domains[name]`` lists the values ``name`` takes in the sweep (None: it varies over an interval). A name without one gets no domain, since
+    TensorBoard's filter would hide every run whose value is not in it (another run, another sweep); it never
+    differs. A number is a float to TensorBoard, a bool a bool, anything else its string.
     """
     from tensorboard.compat.proto.summary_pb2 import Summary
     from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2
@@ -69,11 +71,13 @@ def hparams_summaries(hparams: dict[str, HParam], domains: dict[str, list] | Non
         kind, field = {bool: (api_pb2.DATA_TYPE_BOOL, "bool_value"), float: (api_pb2.DATA_TYPE_FLOAT64, "number_value"),
                        str: (api_pb2.DATA_TYPE_STRING, "string_value")}[type(value)]
         setattr(start.hparams[name], field, value)
-        domain = list(dict.fromkeys(_coerce(d, value) for d in domains.get(name, [value])))
-        if value not in domain:
-            domain.append(value)
-        info = api_pb2.HParamInfo(name=name, type=kind, differs=len(domain) > 1)
-        info.domain_discrete.extend(domain)
+        info = api_pb2.HParamInfo(name=name, type=kind)
+        if name in domains and domains[name] is None:  # swept over an interval: varies, values unknown
+            info.differs = True
+        elif name in domains:
+            domain = list(dict.fromkeys([*(_coerce(d, value) for d in domains[name]), value]))
+            info.differs = len(domain) > 1
+            info.domain_discrete.extend(domain)
         infos.append(info)
     experiment = api_pb2.Experiment(hparam_infos=infos, time_created_secs=now,
                                     metric_infos=[api_pb2.MetricInfo(name=api_pb2.MetricName(tag=m)) for m in metrics])
@@ -170,8 +174,8 @@ def override_hparams(cfg: DictConfig, task: Iterable[str], sweep: Iterable[str] 
         if o.key_or_group in hparams and o.is_sweep_override():
             try:
                 domains[o.key_or_group] = list(o.sweep_iterator(transformer=Transformer.identity))
-            except Exception:  # noqa: BLE001 - an interval sweep (optuna): no discrete domain
-                domains[o.key_or_group] = [hparams[o.key_or_group], "(sweep)"]
+            except Exception:  # noqa: BLE001 - an interval sweep (optuna): varies, no discrete domain
+                domains[o.key_or_group] = None
     return hparams, domains
 
 

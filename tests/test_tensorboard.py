@@ -120,7 +120,7 @@ def test_hparams_of_a_hydra_job_are_its_overrides_and_method_with_the_sweeps_dom
     assert {name for name, info in infos.items() if info.differs} == {"method", "seed"}
     assert [v.string_value for v in infos["method"].domain_discrete.values] == ["flat", "dp"]
     assert [v.number_value for v in infos["seed"].domain_discrete.values] == [0, 1]
-    assert [v.number_value for v in infos["grid.dx"].domain_discrete.values] == [0.25]
+    assert not infos["grid.dx"].HasField("domain_discrete")  # a constant: no domain (it would filter other runs)
     assert start.hparams["method"].string_value == "dp" and start.hparams["seed"].number_value == 1
     assert [m.name.tag for m in experiment.metric_infos] == list(METRICS)
     assert set(final.Tags()["scalars"]) == {"final/hrl_steps", "final/hrl_cpu_s", "final/hrl_finished"}
