@@ -197,7 +197,8 @@ def obtain_option_model(p: Plan, library, contexts=None):
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, _, loaded = obtain_library(p, board, reuse, checkpoint)
-    run = learn_abstract(p.track, library, p.abstract, p.library_path, log=board.scalar_fn("abstract"))
+    run = learn_abstract(p.track, library, p.abstract, p.library_path, log=board.scalar_fn("abstract", defer=True))
+    board.flush()
     lap = hrl_lap(run, p.controller, p.max_steps)
     lap.save(out_dir / "trajectories" / "hrl.json")
     _log_lap(board, "hrl", lap)

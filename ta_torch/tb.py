@@ -184,12 +184,14 @@ def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict
     whose sweep is read from the ``multirun.yaml`` Hydra writes into the sweep's directory; outside Hydra (the Python
     API), ``core_hparams``."""
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     hc = HydraConfig.get() if HydraConfig.initialized() else None
     if hc is None or Path(hc.runtime.output_dir).resolve() != Path(out_dir).resolve():
         return core_hparams(cfg), {}
     sweep = [*(f"{k}={v}" for k, v in (hc.sweeper.get("params") or {}).items()), *hc.overrides.task]
-    for folder in Path(out_dir).resolve().parents:  # the job's folder may be nested (a '/' in its name)
+    multirun = hc.mode == RunMode.MULTIRUN
+    for folder in Path(out_dir).resolve().parents if multirun else ():  # a job's folder may be nested (a '/')
         if (folder / "multirun.yaml").is_file():
             multirun = OmegaConf.load(folder / "multirun.yaml").hydra
             params = OmegaConf.select(multirun, "sweeper.params", default=None) or {}
@@ -208,6 +210,7 @@ class Board:
     def __init__(self, log_dir: Path | None, heartbeat: bool = False):
         self.heartbeat = heartbeat
         self.writer = None
+        self.pending: list[tuple[str, float, int]] = []  # the points of ``scalar_fn(..., defer=True)`` callbacks
         if log_dir is not None:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -218,15 +221,29 @@ class Board:
 
     def __exit__(self, *exc) -> None:
         if self.writer is not None:
+            self.flush()
             self.writer.close()
 
     def scalar(self, tag: str, value: float, step: int) -> None:
         if self.writer is not None and value is not None:
             self.writer.add_scalar(tag, float(value), step)
 
-    def scalar_fn(self, prefix: str):
+    def flush(self) -> None:
+        """Write the points the deferred callbacks kept."""
+        for point in self.pending:
+            self.scalar(*point)
+        self.pending.clear()
+
+    def scalar_fn(self, prefix: str, defer: bool = False):
+        """A ``log(tag, value, step)`` callback writing ``<prefix>/<tag>``; with ``defer=True`` it keeps the points
+        in memory, and ``flush`` (or the end of the run) writes them: for a timed stage that logs often, whose CPU
+        time would otherwise count the writing (some 0.5 ms a point, the writer's thread included)."""
         def log_scalar(tag, value, step):
-            self.scalar(f"{prefix}/{tag}", value, step)
+            if defer:
+                if self.writer is not None and value is not None:
+                    self.pending.append((f"{prefix}/{tag}", float(value), step))
+            else:
+                self.scalar(f"{prefix}/{tag}", value, step)
 
         if self.heartbeat:
             from ta_torch.progress import Heartbeat

@@ -9,6 +9,7 @@ import logging
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import OmegaConf, open_dict
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
@@ -99,6 +100,7 @@ def test_hparams_of_a_hydra_job_are_its_overrides_and_method_with_the_sweeps_dom
         full = compose("config", overrides=task, return_hydra_config=True)
     with open_dict(full):
         full.hydra.runtime.output_dir = str(sweep_dir / job)
+        full.hydra.mode = RunMode.MULTIRUN
         full.hydra.sweeper.params = {"seed": "0,1,2"}
     sweep_dir.mkdir()
     OmegaConf.save({"hydra": {"sweeper": {"params": {"seed": "0,1,2"}}, "overrides": {"task": [
@@ -183,3 +185,18 @@ def test_algorithm_one_draws_a_learning_curve_on_a_tiny_track(tiny_run, tmp_path
     assert [e.step for e in curve] == list(range(1, n + 1))
     assert [e.step for e in events.Scalars("abstract/car_steps_per_s")] == list(range(1, n + 1))
     assert curve[-1].value == results["hrl"]["abstract"]["finishes"]
+
+
+def test_a_deferred_callback_writes_its_points_at_flush(tmp_path):
+    """A timed stage's callback (``defer=True``) keeps its points in memory; ``flush`` writes them, in order."""
+    with Board(tmp_path) as board:
+        log = board.scalar_fn("abstract", defer=True)
+        for step in range(1, 4):
+            log("finishes", 10.0 * step, step)
+        log("finishes", None, 4)  # no value: no point
+        assert board.pending == [("abstract/finishes", 10.0 * s, s) for s in range(1, 4)]
+        board.flush()
+        assert board.pending == []
+    events = EventAccumulator(str(tmp_path / "tb"), size_guidance={"scalars": 0})
+    events.Reload()
+    assert [(e.step, e.value) for e in events.Scalars("abstract/finishes")] == [(1, 10.0), (2, 20.0), (3, 30.0)]
