@@ -134,14 +134,14 @@ def core_hparams(cfg: DictConfig, method: str | None = None) -> dict[str, HParam
 
 
 def override_hparams(cfg: DictConfig, task: Iterable[str], sweep: Iterable[str] = (),
-                     choices: dict | None = None) -> tuple[dict[str, HParam], dict[str, list]]:
+                     choices: dict | None = None) -> tuple[dict[str, HParam], dict[str, list | None]]:
     """The hparams of a Hydra job and their domains.
 
     Args:
         cfg: the job's config.
         task: the job's own overrides (``hydra.overrides.task``), e.g. ``["+method=dp", "seed=1"]``.
-        sweep: the sweep's overrides, sweeps included (``seed=0,1``; the multirun's command line and its
-            ``hydra.sweeper.params``, later ones first): they give the domains.
+        sweep: the sweep's overrides, sweeps included (``seed=0,1``): its ``hydra.sweeper.params``, then its
+            command line (a later one of a key wins, as in Hydra's sweeper); they give the domains.
         choices: the config groups chosen (``hydra.runtime.choices``).
 
     Returns:
@@ -169,7 +169,7 @@ def override_hparams(cfg: DictConfig, task: Iterable[str], sweep: Iterable[str] 
         hparams["track"] = core["track"]
     for key in ("method", "seed"):
         hparams.setdefault(key, core[key])
-    domains: dict[str, list] = {}
+    domains: dict[str, list | None] = {}
     for o in parser.parse_overrides(list(sweep)):
         if o.key_or_group in hparams and o.is_sweep_override():
             try:
@@ -179,7 +179,7 @@ def override_hparams(cfg: DictConfig, task: Iterable[str], sweep: Iterable[str] 
     return hparams, domains
 
 
-def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict[str, list]]:
+def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict[str, list | None]]:
     """The hparams of a run and their domains: ``override_hparams`` of the Hydra job writing into ``out_dir``,
     whose sweep is read from the ``multirun.yaml`` Hydra writes into the sweep's directory; outside Hydra (the Python
     API), ``core_hparams``."""
@@ -193,9 +193,9 @@ def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict
     multirun = hc.mode == RunMode.MULTIRUN
     for folder in Path(out_dir).resolve().parents if multirun else ():  # a job's folder may be nested (a '/')
         if (folder / "multirun.yaml").is_file():
-            multirun = OmegaConf.load(folder / "multirun.yaml").hydra
-            params = OmegaConf.select(multirun, "sweeper.params", default=None) or {}
-            sweep = [*(f"{k}={v}" for k, v in params.items()), *multirun.overrides.task]
+            saved = OmegaConf.load(folder / "multirun.yaml").hydra
+            params = OmegaConf.select(saved, "sweeper.params", default=None) or {}
+            sweep = [*(f"{k}={v}" for k, v in params.items()), *saved.overrides.task]
             break
     return override_hparams(cfg, hc.overrides.task, sweep, OmegaConf.to_container(hc.runtime.choices))
 
@@ -255,7 +255,7 @@ class Board:
         if self.writer is not None:
             self.writer.add_figure(tag, fig)
 
-    def final(self, results: dict, hparams: dict[str, HParam], domains: dict[str, list] | None = None) -> None:
+    def final(self, results: dict, hparams: dict[str, HParam], domains: dict[str, list | None] | None = None) -> None:
         """The run's HParams session, in the run ``tb/hparams``: ``hparams`` with their ``domains``
         (``hparams_summaries``), every ``METRICS`` name declared, and the values ``results`` has
         (``final_metrics``), each one scalar at step 0."""
