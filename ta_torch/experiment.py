@@ -35,7 +35,7 @@ from ta_torch.policy import ControllerSettings
 from ta_torch.resume import completed_results
 from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.stages import ObtainedLibrary, flat_lap, hrl_lap, learn_abstract, learn_flat
-from ta_torch.tb import Board
+from ta_torch.tb import Board, job_hparams
 from ta_torch.track import STANDARD_TRACKS, Track, make_track
 
 log = logging.getLogger("ta_torch")
@@ -201,7 +201,8 @@ def obtain_option_model(p: Plan, library, contexts=None):
 
 def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Checkpoint | None = None) -> dict:
     library, _, loaded = obtain_library(p, board, reuse, checkpoint)
-    run = learn_abstract(p.track, library, p.abstract, p.library_path, log=board.scalar_fn("abstract"))
+    run = learn_abstract(p.track, library, p.abstract, p.library_path, log=board.scalar_fn("abstract", defer=True))
+    board.flush()
     lap = hrl_lap(run, p.controller, p.max_steps)
     lap.save(out_dir / "trajectories" / "hrl.json")
     _log_lap(board, "hrl", lap)
@@ -270,6 +271,6 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
             for name, fig in save_figures(p.track, laps, out_dir, decisions).items():
                 board.figure(f"figures/{name}", fig)
         results["config"] = OmegaConf.to_container(cfg, resolve=True)
-        board.final(results)
+        board.final(results, *job_hparams(cfg, out_dir))
     atomic_write_json(out_dir / "results.json", results)
     return results
