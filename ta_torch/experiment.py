@@ -31,6 +31,7 @@ from ta_torch.evaluate import regret, speedup
 from ta_torch.io import atomic_write_json
 from ta_torch.memory import check_memory
 from ta_torch.partition import Partition, PseudoReward
+from ta_torch.peak_memory import PeakRSS
 from ta_torch.policy import ControllerSettings
 from ta_torch.sim import DYNAMICS_VERSION
 from ta_torch.stages import ObtainedLibrary, flat_lap, hrl_lap, learn_abstract, learn_flat
@@ -233,12 +234,16 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
             with progress.scope("flat"):
                 key = {"track": [p.track.tiles, list(cfg.track.start)], "grid": dict(cfg.grid),
                        "learner": p.low_level.describe(), "threads": cfg.threads}
-                results["flat"] = run_flat(p, board, out_dir, _checkpoint(cfg, "flat", key))
+                with PeakRSS() as peak:
+                    results["flat"] = run_flat(p, board, out_dir, _checkpoint(cfg, "flat", key))
+                results["flat"].update(peak.summary())
         if cfg.stages.hrl:
             with progress.scope("hrl"):
                 lib_ckpt = _checkpoint(cfg, Path(p.library_path.name).stem, {"library": str(p.library_path.name),
                                                                                "threads": cfg.threads})
-                results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
+                with PeakRSS() as peak:
+                    results["hrl"] = run_hrl(p, board, out_dir, cfg.library.reuse, lib_ckpt)
+                results["hrl"].update(peak.summary())
         if p.peer is not None:
             from ta_torch.peers import run_peer  # stable-baselines3 only where the stage runs
 

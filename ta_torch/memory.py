@@ -30,6 +30,12 @@ SAMPLED_OUTCOME_BYTES = 4 * 8 + 8 + 3  # an outcome the DP reads: next state (fl
 # A car of a batched learner: float64 states (current, next, resampled, local frames), corners and weights of
 # where it is and where it lands, masks and indices. Goal-independent.
 CAR_BYTES = 1024
+# Per node of the flat track, while value iteration turns its successor values into the Q-grid (``_Expander`` of
+# learners.value_iteration): the (n, 9) int64 successor-row tables of every node, up to five alive while they are
+# formed (headings, speeds, their sums, the rows, the stall mask's choice), and the gathered (n, 9) float32 action
+# costs with their transposed copy. Measured peaks of the flat stage (``flat.peak_rss_mib - flat.rss_before_mib``,
+# the scaling experiment) stay below this plus the Q-grid, node values and chunks (docs/results.md, Scaling).
+EXPAND_BYTES = N_ACTIONS * (5 * 8 + 2 * FLOAT)
 # Per car and goal: Q-learning's interpolated (G, N, A) costs, next costs and their masked copies, and the
 # (G, N, C, A) gathers behind each of them (also for the true-value tables).
 CAR_GOAL_BYTES = N_ACTIONS * FLOAT * CORNERS * 4
@@ -86,8 +92,14 @@ def cars_bytes(n_cars: int, n_goals: int, per_goal: int = CAR_GOAL_BYTES) -> int
 
 
 def flat_bytes(track: Track, spacing: GridSpacing, chunk_nodes: int = DEFAULT_CHUNK_NODES) -> int:
-    """The flat baseline learned by value iteration (the default learner): Q-grid, values and working set."""
-    return _track_nodes(track, spacing) * (N_ACTIONS + 2) * FLOAT + chunk_nodes * N_ACTIONS * ROW_BYTES * 4
+    """The flat baseline learned by value iteration (the default learner): Q-grid, values, the Q-grid's expansion
+    from the successor values (``EXPAND_BYTES`` a node) and the chunks' working set."""
+    return _track_nodes(track, spacing) * ((N_ACTIONS + 2) * FLOAT + EXPAND_BYTES) + \
+        chunk_nodes * N_ACTIONS * ROW_BYTES * 4
+
+
+def _track_fix() -> str:
+    return f"{GRID_FIX} or a shorter track (track.n_tiles of track=random, or track.tiles)"
 
 
 def _live(spacing: GridSpacing, turn: bool) -> int:
@@ -129,9 +141,13 @@ def _learner_parts(learner, n_goals: int, table_nodes: int, block_nodes: int, tr
 def flat_parts(track: Track, spacing: GridSpacing, learner=None) -> list[Part]:
     """The flat baseline's estimate; ``learner=None`` assumes value iteration with the default chunks."""
     nodes = _track_nodes(track, spacing)
+    size = f"{track.n_tiles} tiles, {nodes:,} nodes"
     if learner is None:
-        return [Part("flat Q-grid and values", flat_bytes(track, spacing), f"{GRID_FIX} or a shorter track")]
-    parts = [Part("flat Q-grid", nodes * N_ACTIONS * FLOAT, f"{GRID_FIX} or a shorter track")]
+        return [Part(f"flat Q-grid, values and working set ({size})", flat_bytes(track, spacing), _track_fix())]
+    parts = [Part(f"flat Q-grid ({size})", nodes * N_ACTIONS * FLOAT, _track_fix())]
+    if getattr(learner, "chunk_nodes", None) is not None:  # value iteration forms the Q-grid from successor values
+        parts.append(Part("successor rows and action costs while the Q-grid is formed", nodes * EXPAND_BYTES,
+                          _track_fix()))
     block = spacing.tile_grid(True).n_nodes if set(track.tiles) - {"S"} else spacing.tile_grid(False).n_nodes
     return parts + _learner_parts(learner, 1, nodes, block, true_values=False)
 

@@ -481,3 +481,45 @@ def transfer_random_figure(tracks: list[dict], path: Path | str, labels: dict[st
     ax_regret.legend(fontsize=7)
     fig.suptitle("random tracks: mean over seeds per track; error bars: 1 sd", fontsize=8)
     return _write(fig, path)
+
+
+def scaling_figure(series: list[dict], path: Path | str) -> Figure:
+    """CPU time and peak memory against the track's tiles on log-log axes: each job a point, each quantity's
+    least-squares line on log-log axes drawn over its tiles, its slope in the legend.
+
+    Args:
+        series: one dict per quantity: ``label``, ``panel`` (``"cpu"``: seconds, left; ``"memory"``: MiB, right),
+            ``points`` (``(tiles, value)`` pairs, values > 0) and ``fit`` (an object with ``slope`` and ``at(x)``,
+            e.g. ``report.scaling.Fit``, or None: points only).
+        path: the PNG to write.
+    """
+    fig = Figure(figsize=(11, 4.4), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = dict(zip(("cpu", "memory"), fig.subplots(1, 2), strict=True))
+    markers = "osD^v<>"
+    for k, s in enumerate(series):
+        ax = axes[s["panel"]]
+        colour = f"C{k % 10}"
+        xs, ys = [p[0] for p in s["points"]], [p[1] for p in s["points"]]
+        fit = s["fit"]
+        label = s["label"] + ("" if fit is None else f" (slope {fit.slope:.2f})")
+        ax.plot(xs, ys, markers[k % len(markers)], color=colour, markersize=4, alpha=0.75, label=label)
+        if fit is not None:
+            lo, hi = min(xs), max(xs)
+            grid = [lo * (hi / lo) ** (i / 20) for i in range(21)]
+            ax.plot(grid, [fit.at(x) for x in grid], "-", color=colour, linewidth=1)
+    tiles = sorted({p[0] for s in series for p in s["points"]})
+    for key, ax in axes.items():
+        ax.set_xscale("log")
+        ax.set_xticks(tiles, [str(t) for t in tiles])  # the sizes run, in plain numbers
+        ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.set_xlabel("tiles")
+        ax.grid(True, which="both", linewidth=0.3, alpha=0.5)
+        if ax.get_legend_handles_labels()[0]:
+            ax.set_yscale("log")
+            ax.legend(fontsize=7)
+        ax.set_ylabel("CPU s" if key == "cpu" else "peak resident memory (MiB)")
+    axes["cpu"].set_title("CPU time per stage")
+    axes["memory"].set_title("peak memory per stage")
+    fig.suptitle("one point per job; lines: least squares on log-log axes", fontsize=8)
+    return _write(fig, path)

@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
@@ -20,7 +22,10 @@ from ta_torch.track import TILE_TYPES, Track, TrackError, make_track
 # Draw weights of the tile letters: three straights in four, as on m1-m4 (83 of their 100 tiles are straights);
 # the turns split evenly between left and right. A lap is drawn from the same weights conditioned on closing.
 RANDOM_WEIGHTS = {"S": 0.75, "L": 0.125, "R": 0.125}
-RANDOM_MAX_TILES = 100
+RANDOM_MAX_TILES = 400
+RANDOM_EXACT_TILES = 100  # laps up to this length are drawn from the uncapped closing weights (ClosingTable)
+CLOSING_MAX_RADIUS = 3 * (RANDOM_EXACT_TILES // 2)  # half metres (75 m): the widest array of a 100-tile lap's table
+CLOSING_SEGMENT = 20  # ClosingTable keeps every 20th array
 RANDOM_ATTEMPTS = 50  # fresh draws of a track before the generator gives up
 _LATTICE_STEP = {"S": (2, 0, 0), "L": (3, 3, 1), "R": (3, -3, -1)}  # exit pose in the entry frame (half m, quarters)
 
@@ -81,35 +86,80 @@ def tile_cells(kind: str, pose: tuple[int, int, int]) -> list[tuple[int, int]]:
     return [(2 * x + i, 2 * y + j) for i, j in _CELLS[(kind, q)]]
 
 
-def closing_table(n: int) -> list:
-    """``closing[0..n]`` (see the glossary), built backwards: ``closing[r + 1](p) = sum_t w_t closing[r](p + t)``.
+def _closing_step(prev: np.ndarray, b: int) -> np.ndarray:
+    """``closing[r + 1]`` of radius ``b`` from ``closing[r]`` (``prev``, of radius ``a``, ``|b - a| <= 3``):
+    ``closing[r + 1](p) = sum_t w_t closing[r](p + t)``, scaled to a maximum of 1."""
+    a = (prev.shape[1] - 1) // 2
+    padded = np.zeros((4, 2 * a + 13, 2 * a + 13))  # prev with 6 zeros around: offset a + 6
+    padded[:, 6:-6, 6:-6] = prev
+    nxt = np.zeros((4, 2 * b + 1, 2 * b + 1))
+    lo = a + 6 - b  # padded index of coordinate -b
+    for q in range(4):
+        for kind, (dx, dy, dq) in _LATTICE_STEP.items():
+            rx, ry = _rotate(dx, dy, q)
+            nxt[q] += RANDOM_WEIGHTS[kind] * padded[(q + dq) % 4, lo + rx:lo + rx + 2 * b + 1,
+                                                    lo + ry:lo + ry + 2 * b + 1]
+    top = nxt.max()
+    return nxt / top if top > 0 else nxt
 
-    A tile moves at most 3 half metres along each axis, so ``closing[r]`` is zero beyond ``3 r``, and the car, ``n - r``
-    tiles from the start, is never beyond ``3 (n - r)``: the arrays grow by 3 up to ``r = ceil(n / 2)`` and shrink by
-    3 after it (each is exact within its radius, because the next one reads 3 further). At most ``12 n^3`` floats.
+
+class ClosingTable:
+    """``closing[0..n]`` (see the glossary) for the draw of an ``n``-tile lap; ``table[r]`` is ``closing[r]``.
+
+    Built backwards, ``closing[r + 1](p) = sum_t w_t closing[r](p + t)``. A tile moves at most 3 half metres along
+    each axis, so ``closing[r]`` is zero beyond ``3 r``, and the car, ``n - r`` tiles from the start, is never beyond
+    ``3 (n - r)``: the arrays grow by 3 up to ``r = ceil(n / 2)`` and shrink by 3 after it (each is exact within its
+    radius, because the next one reads 3 further). Their radius is also capped at ``CLOSING_MAX_RADIUS``, which no
+    lap of up to ``RANDOM_EXACT_TILES`` tiles reaches: a longer lap is drawn among those whose poses all stay within
+    that many half metres of the start (``closing[r]`` then weighs those paths only). Only every
+    ``CLOSING_SEGMENT``-th array is kept; the others are recomputed from it, a segment at a time, when read (the
+    draw reads ``r`` downwards, a few up when it backs up), so memory stays at ``n / CLOSING_SEGMENT +
+    2 CLOSING_SEGMENT`` arrays of at most ``4 (2 CLOSING_MAX_RADIUS + 1)^2`` floats whatever ``n``.
     """
-    first = np.zeros((4, 1, 1))
-    first[0, 0, 0] = 1.0
-    table, half = [first], -(-n // 2)
-    for r in range(n):
-        prev = table[-1]
-        a = (prev.shape[1] - 1) // 2
-        b = a + 3 if r < half else a - 3  # the next radius
-        padded = np.zeros((4, 2 * a + 13, 2 * a + 13))  # prev with 6 zeros around: offset a + 6
-        padded[:, 6:-6, 6:-6] = prev
-        nxt = np.zeros((4, 2 * b + 1, 2 * b + 1))
-        lo = a + 6 - b  # padded index of coordinate -b
-        for q in range(4):
-            for kind, (dx, dy, dq) in _LATTICE_STEP.items():
-                rx, ry = _rotate(dx, dy, q)
-                nxt[q] += RANDOM_WEIGHTS[kind] * padded[(q + dq) % 4, lo + rx:lo + rx + 2 * b + 1,
-                                                        lo + ry:lo + ry + 2 * b + 1]
-        top = nxt.max()
-        table.append(nxt / top if top > 0 else nxt)
-    return table
+
+    def __init__(self, n: int):
+        self.n, self._half = n, -(-n // 2)
+        first = np.zeros((4, 1, 1))
+        first[0, 0, 0] = 1.0
+        self._kept, self._segments = {0: first}, {}
+        array = first
+        for r in range(1, n + 1):
+            array = _closing_step(array, self.radius(r))
+            if r % CLOSING_SEGMENT == 0:
+                self._kept[r] = array
+
+    def radius(self, r: int) -> int:
+        """The radius (half metres) of ``closing[r]``'s array."""
+        return min(3 * r, 3 * (2 * self._half - r), CLOSING_MAX_RADIUS)
+
+    def __len__(self) -> int:
+        return self.n + 1
+
+    def __getitem__(self, r: int) -> np.ndarray:
+        if not 0 <= r <= self.n:
+            raise IndexError(f"closing[{r}] of a {self.n}-tile table")
+        start = r - r % CLOSING_SEGMENT
+        if start == r:
+            return self._kept[r]
+        segment = self._segments.pop(start, None)
+        if segment is None:
+            segment, array = [], self._kept[start]
+            for k in range(start + 1, min(start + CLOSING_SEGMENT, self.n + 1)):
+                array = _closing_step(array, self.radius(k))
+                segment.append(array)
+            if len(self._segments) >= 2:  # the two segments read last: backing up across a boundary is cheap
+                self._segments.pop(next(iter(self._segments)))
+        self._segments[start] = segment  # read last
+        return segment[r - start - 1]
 
 
-def closing_weight(table: list, pose: tuple[int, int, int], r: int) -> float:
+@functools.lru_cache(maxsize=2)
+def closing_table(n: int) -> ClosingTable:
+    """``closing[0..n]`` (``ClosingTable``); the last two are kept (``lap_exists`` and the draw read the same)."""
+    return ClosingTable(n)
+
+
+def closing_weight(table: ClosingTable, pose: tuple[int, int, int], r: int) -> float:
     array = table[r]
     a = (array.shape[1] - 1) // 2
     x, y, q = pose
@@ -131,7 +181,7 @@ def _weighted_order(weights: dict[str, float], draws) -> list[str]:
     return order
 
 
-def draw_tiles(n: int, table: list | None, draws, budget: int) -> str | None:
+def draw_tiles(n: int, table: ClosingTable | None, draws, budget: int) -> str | None:
     """One depth-first draw, tile by tile. The next tile is drawn among those that overlap no tile laid so far, with
     probability proportional to its weight, times (for a lap) the weight of the ways to close from its exit in the
     tiles left (``table``: ``closing_table(n)`` for a lap, None for a course), and never (for a course) ending on the

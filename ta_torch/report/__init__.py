@@ -2,12 +2,12 @@
 the paper's own pipeline and the deep-RL peers, each over any number of seeds.
 
     python -m ta_torch.report <multirun_dir> [--kind auto|tables|coarseness|transfer|transfer_random|paper_method|
-                              peers] [--baseline PATH ...]
+                              peers|scaling] [--baseline PATH ...]
 
 reads every ``results.json`` under the sweep directory (one per job) and writes, into that directory,
 ``report_<kind>.md`` (Markdown tables, printed too), one CSV per table, ``jobs.csv`` (one row per job, every number
-the tables aggregate) and the kind's figure (``learners.png``, ``coarseness.png`` or ``transfer_random.png``; the
-peers report is one table, ``peers.csv``, without a figure).
+the tables aggregate) and the kind's figure (``learners.png``, ``coarseness.png``, ``transfer_random.png`` or
+``scaling.png``; the peers report is one table, ``peers.csv``, without a figure).
 
 Jobs are grouped by what they ran: the track, the partition and the *method* (``conf/method``): the flat baseline
 (``flat``; ``method=flat`` and ``method=flat_qlearning`` are told apart by their flat learner), the HRL stage with its
@@ -30,7 +30,8 @@ A sweep writes its report when it ends through the Hydra callback ``callbacks.Sw
 
 The package: ``jobs`` (finding and loading a sweep's jobs, the borrowed baselines, one ``Row`` per job), ``stats``
 (statistics over seeds, grouping), ``tables`` (cells, Markdown and CSV tables, ``jobs.csv``), ``kinds`` (the report
-kinds of the HRL stage), ``peers`` (the peers report), ``write`` (``write_report`` and the figures) and ``cli``.
+kinds of the HRL stage), ``peers`` (the peers report), ``scaling`` (the scaling report and its log-log fits),
+``write`` (``write_report`` and the figures) and ``cli``.
 """
 
 from ta_torch.report.cli import main

@@ -17,7 +17,7 @@ from ta_torch.track import STANDARD_TRACKS
 
 log = logging.getLogger("ta_torch.report")
 
-KINDS = ("tables", "coarseness", "transfer", "transfer_random", "paper_method", "peers")
+KINDS = ("tables", "coarseness", "transfer", "transfer_random", "paper_method", "peers", "scaling")
 # The paper's Table 1 (baseline: steps, CPU s) and Table 2 (HRL: steps, CPU s, regret, speed-up).
 PAPER_BASELINE = {"m1": (20, 600.0), "m2": (75, 3350.0), "m3": (100, 5910.0), "m4": (211, 24220.0)}
 PAPER_HRL = {"m1": (23, 60.0, 0.13, 10.0), "m2": (94, 350.0, 0.20, 10.0), "m3": (122, 490.0, 0.18, 12.0),
@@ -33,6 +33,7 @@ PEER_METHODS = ("dqn", "ppo")  # the peer stage's agents (conf/peer)
 LEARNERS = {"ValueIteration": "value iteration", "QLearning": "Q-learning", "value_iteration": "value iteration",
             "qlearning": "Q-learning"}
 LONG_TRACK_TILES = 40  # the transfer benchmark reports the speed-up on tracks of at least this many tiles apart
+SCALING_TILES = 200  # a sweep of random tracks that reaches this length is a scaling sweep (detect_kind)
 
 
 @dataclass
@@ -255,8 +256,8 @@ def make_rows(jobs: list[Job], baselines: Baselines) -> list[Row]:
 
 def detect_kind(jobs: list[Job]) -> str:
     """``peers`` when a job has a peer stage, ``coarseness`` when partitions differ, ``tables`` when every track is a
-    standard one, ``transfer_random`` when every track is a random one (``conf/track/random.yaml``), else
-    ``transfer``."""
+    standard one, ``scaling`` when every track is a random one (``conf/track/random.yaml``) and one has
+    ``SCALING_TILES`` tiles or more, ``transfer_random`` when every track is a random one, else ``transfer``."""
     if any(j.stage("peer") for j in jobs):
         return "peers"
     partitions = {_partition_name(j) for j in jobs if j.stage("hrl")}
@@ -265,5 +266,5 @@ def detect_kind(jobs: list[Job]) -> str:
     if jobs and all(j.tiles in TRACK_NAMES for j in jobs):
         return "tables"
     if jobs and all("n_tiles" in (j.config.get("track") or {}) for j in jobs):
-        return "transfer_random"
+        return "scaling" if max(len(j.tiles) for j in jobs) >= SCALING_TILES else "transfer_random"
     return "transfer"

@@ -58,12 +58,14 @@ FORMATS: dict[str, tuple[Callable[[float], str], Callable[[float], str], int]] =
     "times": (_num_times, _num_times, 3),
     "count": (lambda v: f"{v:,.0f}", lambda v: f"{v:,.0f}", 1),  # environment steps: thousands separated
     "megabytes": (lambda v: f"{v:.1f}", lambda v: f"{v:.1f}", 3),  # 1 MB = 10^6 bytes
+    "mebibytes": (lambda v: f"{v:.0f}", lambda v: f"{v:.0f}", 1),  # memory: 1 MiB = 2^20 bytes
 }
 
 
 def _sd_text(kind: str, sd: float) -> str:
     return {"steps": f"{sd:.1f}", "seconds": _num_seconds(sd), "percent": f"{100 * sd:.1f}", "times": f"{sd:.1f}",
-            "count": f"{sd:,.0f}", "megabytes": f"{sd:.1f}"}[kind]
+            "count": f"{sd:,.0f}", "megabytes": f"{sd:.1f}",
+            "mebibytes": f"{sd:.0f}"}[kind]
 
 
 def stat_cell(s: Stat, kind: str, missing: str = NONE) -> Cell:

@@ -25,6 +25,7 @@ from ta_torch.report.kinds import (
     transfer_report,
 )
 from ta_torch.report.peers import peers_report
+from ta_torch.report.scaling import scaling_report, scaling_series
 from ta_torch.report.stats import by_track_and_method, rows_with_hrl, stat
 from ta_torch.report.tables import compact, jobs_table
 
@@ -47,7 +48,7 @@ def write_report(sweep_dir: Path | str, kind: str = "auto", baseline: list[Path 
     rows = make_rows(jobs, Baselines(jobs, baseline_jobs(list(baseline))))
     tables = {"tables": tables_report, "coarseness": coarseness_report, "transfer": transfer_report,
               "transfer_random": transfer_random_report, "paper_method": paper_method_report,
-              "peers": peers_report}[kind](rows)
+              "peers": peers_report, "scaling": scaling_report}[kind](rows)
     seeds = sorted({r.seed for r in rows if r.seed is not None})
     parts = [f"# {kind} report: {sweep_dir}", "",
              f"{len(jobs)} jobs with results" + (f", seeds {compact(seeds)}." if seeds else ".")
@@ -70,10 +71,16 @@ def write_report(sweep_dir: Path | str, kind: str = "auto", baseline: list[Path 
 def _figure(kind: str, rows: list[Row], sweep_dir: Path) -> str:
     """Draw the kind's figure into ``sweep_dir``; its Markdown link ("" when there is nothing to draw)."""
     # matplotlib only when a report is written
-    from ta_torch.plots import coarseness_figure, learners_figure, transfer_random_figure
+    from ta_torch.plots import coarseness_figure, learners_figure, scaling_figure, transfer_random_figure
 
     if kind == "peers":  # one table, no figure
         return ""
+    if kind == "scaling":
+        series = scaling_series(rows)
+        if not series:
+            return ""
+        scaling_figure(series, sweep_dir / "scaling.png")
+        return "![scaling](scaling.png)\n"
     if kind == "coarseness":
         coarseness_figure(coarseness_rows(rows), sweep_dir / "coarseness.png")
         return "![coarseness](coarseness.png)\n"

@@ -1,0 +1,41 @@
+# @package _global_
+# Scaling: how flat value iteration and the hierarchy grow with the track. Random laps and courses
+# (conf/track/random.yaml) of 24, 50, 100, 200 and 400 tiles (24: a lap needs an even number of tiles), 3 track
+# seeds each; method flat (value iteration on the whole track) and dp (the option library, learned once, its stored
+# option model, the DP and the greedy lap). Every job records each stage's CPU time and peak memory (peak_rss_mib).
+#   ta-torch +experiment=scaling                                   (60 jobs, the seeds in turn: seed 1's first)
+#   ta-torch +experiment=scaling track.seed=1                      (20 jobs: one seed, every size)
+#   ta-torch +experiment=scaling track.n_tiles=24,50,100           (the small sizes only)
+# report_scaling.md: per size and kind (lap, course) the flat CPU s, the abstract, lap-controller and option-model CPU
+# s, the peak memory of each stage, regret and speed-up; the least-squares slopes of log(CPU s) and log(peak MiB)
+# against log(tiles); scaling.png (log-log, the slopes in the legend).
+defaults:
+  - /method: flat          # swept below
+  - override /track: random
+  - override /low_level: value_iteration
+  - override /partition: paper
+  - override /hydra/launcher: joblib_local
+
+seed: 0
+threads: 1
+
+hydra:
+  mode: MULTIRUN
+  job:
+    config:
+      override_dirname:
+        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
+  sweep:
+    dir: outputs/multirun/scaling/${now:%Y-%m-%d_%H-%M-%S}
+  sweeper:
+    params:
+      track.seed: 1,2,3               # first, so that the jobs run seed by seed
+      track.n_tiles: 24,50,100,200,400
+      track.closed: true,false
+      method: flat,dp
+  callbacks:
+    library:
+      _target_: ta_torch.callbacks.LibraryWarmup
+    report:
+      _target_: ta_torch.callbacks.SweepReport
+      kind: scaling
