@@ -72,7 +72,7 @@ def _csv(path: Path) -> list[dict]:
 
 def test_every_experiment_file_holds_only_global_overrides():
     assert set(EXPERIMENTS) == {"paper_tables", "seeds", "paper_method", "coarseness", "transfer", "transfer_random",
-                                "tune_random", "peers"}
+                                "tune_random", "peers", "scaling"}
     for name in EXPERIMENTS:
         text = (Path(ta_torch.app.CONF_DIR) / "experiment" / f"{name}.yaml").read_text()
         assert text.startswith("# @package _global_\n"), name
@@ -87,6 +87,8 @@ def test_experiment_composes_and_every_job_plans(compose, name):
     assert isinstance(callbacks["report"], SweepReport)
     jobs = job_configs(cfg)
     assert len(jobs) == len(sweep_jobs(cfg)) > 1
+    if name == "scaling":  # its 24-tile tracks of one seed: drawing all 30 tracks takes minutes
+        jobs = [j for j in jobs if j.track.n_tiles == 24 and j.track.seed == 1]
     for job in jobs:  # each job of the sweep composes and passes plan()
         p = plan(job)
         assert (p.library_path is not None) == bool(job.stages.hrl)
@@ -183,6 +185,21 @@ def test_transfer_random_draws_20_fixed_tracks_disjoint_from_the_tuning_set(comp
     assert cfg.hydra.callbacks.report.kind == "transfer_random"
     needs = {library_need(j) for j in job_configs(cfg)} - {None}
     assert len({n.library_path for n in needs}) == 1  # the default library, shared
+
+
+def test_scaling_sweeps_sizes_seeds_kinds_and_flat_against_dp(compose):
+    cfg = compose(["+experiment=scaling"])
+    assert cfg.hydra.callbacks.report.kind == "scaling" and "scaling" in cfg.hydra.sweep.dir
+    jobs = sweep_jobs(cfg)
+    assert len(jobs) == 60
+    assert jobs[0][:2] == ["track.seed=1", "track.n_tiles=24"] and jobs[20][0] == "track.seed=2"  # seed by seed
+    keys = {tuple(o.split("=", 1)[1].lower() for o in job[:4]) for job in jobs}
+    assert keys == {(s, n, c, m) for s in "123" for n in ("24", "50", "100", "200", "400") for c in ("true", "false")
+                    for m in ("flat", "dp")}
+    job = compose(["+experiment=scaling", "track.n_tiles=24", "track.seed=1", "track.closed=true", "method=dp"],
+                  hydra_config=False)
+    assert job.low_level._target_.endswith("ValueIteration") and job.abstract.precompute and not job.stages.flat
+    assert plan(job).track.closed and plan(job).track.n_tiles == 24
 
 
 def test_random_track_config_resolves_its_tiles(compose):

@@ -5,14 +5,30 @@ from __future__ import annotations
 
 import functools
 import re
+import time
 
+import hydra
 import pytest
+import torch
 
+import ta_torch.app
+import ta_torch.memory
 from ta_torch.abstract import AbstractQLearning
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.learners.settings import QLearning, ValueIteration
-from ta_torch.memory import MemoryBudgetError, check_memory, flat_bytes, library_bytes, stored_sets_bytes
+from ta_torch.memory import (
+    EXPAND_BYTES,
+    ROW_BYTES,
+    MemoryBudgetError,
+    check_memory,
+    flat_bytes,
+    flat_parts,
+    library_bytes,
+    stored_sets_bytes,
+)
 from ta_torch.partition import Partition
+from ta_torch.peak_memory import PeakRSS, current_rss_bytes
+from ta_torch.random_tracks import random_track
 from ta_torch.sim import N_ACTIONS
 from ta_torch.track import make_track, standard_track
 
@@ -22,6 +38,14 @@ SPEC_GRID = GridSpacing()
 
 m4 = functools.cache(lambda: standard_track("m4"))  # its overlap check takes a moment
 tiny = functools.cache(lambda: make_track("SSLS"))
+
+
+
+@pytest.fixture
+def compose_plan():
+    with hydra.initialize_config_dir(config_dir=ta_torch.app.CONF_DIR, version_base="1.3"):
+        yield lambda overrides: ta_torch.app.plan(hydra.compose("config", overrides=overrides))
+
 
 ESTIMATE = r"needs about \d+\.\d GiB \(.*\) but only \d+\.\d GiB is available"
 
@@ -33,14 +57,16 @@ def test_m4_flat_q_grid_size():
     assert (straight, turn) == (21 * 21 * 36 * 5, 41 * 41 * 36 * 5)
     assert nodes == 48 * straight + 6 * turn == 5_625_720
     assert nodes * N_ACTIONS * 4 == 202_525_920  # 193 MiB
-    assert flat_bytes(m4(), SPEC_GRID) < 0.5 * GiB
+    # and while value iteration forms it from the successor values, EXPAND_BYTES a node: about 13 times the Q-grid
+    assert flat_bytes(m4(), SPEC_GRID) == nodes * (11 * 4 + EXPAND_BYTES) + 16384 * N_ACTIONS * ROW_BYTES * 4
+    assert 2 * GiB < flat_bytes(m4(), SPEC_GRID) < 3 * GiB
 
 
 @pytest.mark.parametrize("learner", [None, ValueIteration(), QLearning()], ids=["default", "vi", "qlearning"])
 def test_paper_setting_fits_in_24_gib(learner):
     need = check_memory(m4(), SPEC_GRID, PAPER, available=24 * GiB, learner=learner, abstract=AbstractQLearning())
     assert set(need) == {"flat", "library", "abstract"}
-    assert need["flat"] < 1 * GiB
+    assert need["flat"] < 3 * GiB
     # the option sets alone: 100 goals x 275,220 live nodes x 2 floats (successor values and true costs)
     assert stored_sets_bytes(SPEC_GRID, PAPER) == 100 * (21 * 21 + 1088) * 180 * 2 * 4
     if isinstance(learner, QLearning):  # 9 action costs a node, and the (G, M, A) table the learner returns
@@ -61,7 +87,8 @@ def test_estimates_are_returned_without_a_budget():
     ("stage", "args", "available", "fix"),
     [
         ("flat", {"track": "m4", "partition": None}, 0.1,
-         r"a coarser grid \(grid\.dx, grid\.dy\) or a shorter track, or switch the stage off \(stages\.flat=false\)"),
+         (r"a coarser grid \(grid\.dx, grid\.dy\) or a shorter track \(track\.n_tiles of track=random, or "
+          r"track\.tiles\), or switch the stage off \(stages\.flat=false\)")),
         ("library", {"track": None, "partition": PAPER}, 0.5,
          (r"fewer goal sets \(partition\.n_u, n_h, n_v\) or a coarser grid \(grid\.dx, grid\.dy\), "
           r"or switch the stage off \(stages\.hrl=false\)")),
@@ -113,3 +140,45 @@ def test_the_dp_estimate_counts_its_sampled_outcomes_per_model_entry():
     with pytest.raises(MemoryBudgetError, match=r"the abstract stage needs about .*outcomes of the sampled"):
         check_memory(None, SPEC_GRID, Partition(7, 7, 4), available=1.5 * GiB, abstract=AbstractDP(samples_per_cell=32),
                      hrl_track=m4())
+
+
+def test_a_track_too_long_for_the_budget_is_refused_naming_its_size_and_the_setting(compose_plan, monkeypatch):
+    """plan() checks memory before anything is allocated: a 400-tile course with 4 GiB free is refused at once, with
+    the track's size and the settings that shrink it; nothing near the estimate was allocated."""
+    monkeypatch.setattr(ta_torch.memory, "available_bytes", lambda: 4 * GiB)
+    before = current_rss_bytes()
+    with pytest.raises(MemoryBudgetError) as info:
+        compose_plan([f"track.tiles={'S' * 400}", "+method=flat"])
+    message = str(info.value)
+    assert re.search(r"the flat stage needs about \d+\.\d GiB \(flat Q-grid \(400 tiles, 31,752,000 nodes\) 1\.1 GiB, "
+                     r"successor rows and action costs while the Q-grid is formed 12\.8 GiB", message), message
+    assert "only 4.0 GiB is available; use a coarser grid (grid.dx, grid.dy) or a shorter track (track.n_tiles of " \
+           "track=random, or track.tiles)" in message
+    assert current_rss_bytes() - before < 0.5 * GiB
+
+
+# Measured on the scaling experiment (docs/results.md, Scaling): (tiles, track seed, lap) -> what the flat stage
+# added to the process, flat.peak_rss_mib - flat.rss_before_mib (MiB)
+MEASURED_FLAT_MIB = {(24, 1, True): 1501.0, (50, 1, False): 3211.4, (100, 1, False): 5931.4}
+
+
+@pytest.mark.parametrize("key", sorted(MEASURED_FLAT_MIB))
+def test_the_flat_estimate_bounds_the_measured_peaks(key):
+    n, seed, closed = key
+    track = random_track(n, seed, closed)
+    need = sum(p.bytes for p in flat_parts(track, SPEC_GRID, ValueIteration()))
+    assert MEASURED_FLAT_MIB[key] * 2**20 <= need <= 1.3 * MEASURED_FLAT_MIB[key] * 2**20
+
+
+def test_peak_rss_sees_an_allocation_inside_the_block():
+    with PeakRSS(interval_s=0.005) as outside:
+        pass
+    with PeakRSS(interval_s=0.005) as peak:
+        block = torch.ones(64 * 2**20 // 4)  # 64 MiB, touched
+        time.sleep(0.05)
+        del block
+    summary = peak.summary()
+    assert summary["peak_rss_mib"] - summary["rss_before_mib"] >= 60
+    assert outside.summary()["peak_rss_mib"] - outside.summary()["rss_before_mib"] < 60
+    with pytest.raises(ValueError, match="interval_s must be > 0"):
+        PeakRSS(interval_s=0)

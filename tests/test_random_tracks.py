@@ -3,6 +3,9 @@ cover it checks overlaps with never misses one, laps exist for even lengths from
 
 from __future__ import annotations
 
+import hashlib
+
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -66,9 +69,9 @@ def test_random_tracks_mix_tiles_like_the_standard_tracks():
 
 
 @pytest.mark.parametrize(("args", "match"), [
-    ((0, 1), r"track\.n_tiles must be a whole number from 1 to 100; got 0"),
-    ((101, 1), r"track\.n_tiles must be a whole number from 1 to 100; got 101"),
-    (("40", 1), r"track\.n_tiles must be a whole number from 1 to 100; got '40'"),
+    ((0, 1), r"track\.n_tiles must be a whole number from 1 to 400; got 0"),
+    ((401, 1), r"track\.n_tiles must be a whole number from 1 to 400; got 401"),
+    (("40", 1), r"track\.n_tiles must be a whole number from 1 to 400; got '40'"),
     ((True, 1), r"track\.n_tiles must be a whole number"),
     ((40, 1.5), r"track\.seed must be a whole number; got 1\.5"),
     ((40, 1, "yes"), r"track\.closed must be true, false or null; got 'yes'"),
@@ -97,3 +100,48 @@ def test_a_string_make_track_refuses_is_redrawn(monkeypatch):
     monkeypatch.setattr(random_module, "draw_tiles", first_draw_overlaps)
     tiles = random_tiles(5, 3, False)
     assert len(calls) == 2 and tiles != "LLLLL" and make_track(tiles)
+
+
+# sha256 (first 16 hex digits) of tracks drawn before the closing table had its radius cap and its segments: the
+# tracks of up to 100 tiles (the transfer benchmark's, the tuning set's) stay those
+PINNED = {(100, 7, True): "0ea3fea9f924bc0d", (100, 3, False): "451dfb1a1f218c4c", (90, 1, None): "e4a74f76aedbd6ea",
+          (60, 2, True): "efc02948c2687e71", (41, 0, None): "d82ee20f942ece26", (24, 1, True): "09b8cd81948f7696"}
+
+
+@pytest.mark.parametrize("key", sorted(PINNED, key=str))
+def test_tracks_of_up_to_100_tiles_are_unchanged(key):
+    assert hashlib.sha256(random_tiles(*key).encode()).hexdigest()[:16] == PINNED[key]
+
+
+def test_the_closing_radius_cap_binds_only_beyond_100_tiles():
+    cap = random_module.CLOSING_MAX_RADIUS
+    for n in (4, 51, 99, 100):
+        table, half = random_module.ClosingTable(n), -(-n // 2)
+        assert [table.radius(r) for r in range(n + 1)] == [3 * min(r, 2 * half - r) for r in range(n + 1)]
+        assert max(table.radius(r) for r in range(n + 1)) <= cap
+    long = random_module.ClosingTable(120)
+    assert max(long.radius(r) for r in range(121)) == cap == 150 and long.radius(60) == cap and long.radius(117) == 9
+    assert random_module.closing_weight(long, (0, 0, 0), 120) > 0 and lap_exists(120) and not lap_exists(119)
+
+
+def test_closing_arrays_read_in_any_order_are_those_read_in_order():
+    """Only every CLOSING_SEGMENT-th array is kept; a segment recomputed on demand (the draw reads downwards and backs
+    up across segment ends) gives the same floats as a sequential read."""
+    n = 2 * random_module.CLOSING_SEGMENT + 5
+    ordered = [random_module.ClosingTable(n)[r].copy() for r in range(n + 1)]
+    table = random_module.ClosingTable(n)
+    order = list(range(n, -1, -1)) + [21, 19, 20, 41, 39, 0, n, 1]
+    for r in order:
+        assert np.array_equal(table[r], ordered[r])
+    with pytest.raises(IndexError):
+        table[n + 1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("n", "seed", "closed"), [(400, 2, True), (400, 1, False), (200, 2, True)])
+def test_tracks_of_up_to_400_tiles_are_drawn_and_laps_close(n, seed, closed):
+    """The draw's budget (20 n + 100 tiles laid) still finds long tracks; about 5 s for the 400-tile lap."""
+    tiles = random_tiles(n, seed, closed)
+    assert len(tiles) == n and closes(tiles) is closed and first_cover_overlap(tiles) is None
+    assert make_track(tiles, closed=closed).closed is closed
+    assert 0.6 <= tiles.count("S") / n <= 0.9
