@@ -31,11 +31,12 @@ SAMPLED_OUTCOME_BYTES = 4 * 8 + 8 + 3  # an outcome the DP reads: next state (fl
 # where it is and where it lands, masks and indices. Goal-independent.
 CAR_BYTES = 1024
 # Per node of the flat track, while value iteration turns its successor values into the Q-grid (``_Expander`` of
-# learners.value_iteration): the (n, 9) int64 successor-row tables of every node, up to five alive while they are
-# formed (headings, speeds, their sums, the rows, the stall mask's choice), and the gathered (n, 9) float32 action
-# costs with their transposed copy. Measured peaks of the flat stage (``flat.peak_rss_mib - flat.rss_before_mib``,
-# the scaling experiment) stay below this plus the Q-grid, node values and chunks (docs/results.md, Scaling).
-EXPAND_BYTES = N_ACTIONS * (5 * 8 + 2 * FLOAT)
+# learners.value_iteration): the (n, 9) int64 successor-row tables of every node, up to six alive while they are
+# formed (headings, speeds, their sums, the rows, the stall mask's choice, a temporary), and the gathered (n, 9)
+# float32 action costs with their transposed copy. Measured peaks of the flat stage (``flat.peak_rss_mib -
+# flat.rss_before_mib``, the scaling experiment: 390 to 460 bytes a node) stay below this plus the Q-grid, node values
+# and chunks (docs/results.md, Scaling).
+EXPAND_BYTES = N_ACTIONS * (6 * 8 + 2 * FLOAT)
 # Per car and goal: Q-learning's interpolated (G, N, A) costs, next costs and their masked copies, and the
 # (G, N, C, A) gathers behind each of them (also for the true-value tables).
 CAR_GOAL_BYTES = N_ACTIONS * FLOAT * CORNERS * 4
