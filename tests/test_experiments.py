@@ -199,6 +199,7 @@ def test_scaling_sweeps_sizes_seeds_kinds_and_flat_against_dp(compose):
     job = compose(["+experiment=scaling", "track.n_tiles=24", "track.seed=1", "track.closed=true", "method=dp"],
                   hydra_config=False)
     assert job.low_level._target_.endswith("ValueIteration") and job.abstract.precompute and not job.stages.flat
+    assert job.abstract.failure_cost > 400 * 4  # above any completion of a 400-tile lap (about 3 steps a tile)
     assert plan(job).track.closed and plan(job).track.n_tiles == 24
 
 

@@ -18,6 +18,11 @@ defaults:
 
 seed: 0
 threads: 1
+abstract:
+  # An option that fails costs this many steps. It must exceed every completion cost of the lap: the default (1000)
+  # is less than what is left of a lap of about 300 tiles or more, where failing would then look cheaper than
+  # driving on (a 400-tile course stops on its first tile). Not part of the stored option model's settings.
+  failure_cost: 10000.0
 
 hydra:
   mode: MULTIRUN
