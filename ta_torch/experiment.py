@@ -22,7 +22,7 @@ import ta_torch.config  # noqa: F401 - registers the configs' resolver
 import ta_torch.fused as fused
 import ta_torch.progress as progress
 import ta_torch.stages as stages
-from ta_torch.abstract.base import AbstractLearner
+from ta_torch.abstract.base import AbstractLearner, check_failure_cost
 from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing
@@ -112,6 +112,8 @@ def plan(cfg: DictConfig) -> Plan:
                           "method=flat, flat_qlearning, dp, dp_simulated, qlearning, dqn or ppo chooses the stages of "
                           "each job)")
     abstract = _instantiate(cfg, "abstract", "qlearning, dp") if stages.hrl else None
+    if abstract is not None:
+        check_failure_cost(abstract, track.n_tiles)
     peer = _instantiate(cfg, "peer", "dqn, ppo") if stages.get("peer", False) else None
     max_steps = check_positive_int("eval.max_steps", OmegaConf.select(cfg, "eval.max_steps"))
     if cfg.threads is not None:

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 from ta_torch.domain import GridSpacing, live_nodes
 from ta_torch.errors import UserError
+from ta_torch.learners.value_iteration import EXPAND_NODES
 from ta_torch.partition import Partition
 from ta_torch.sim import N_ACTIONS
 from ta_torch.track import Track
@@ -31,12 +32,15 @@ SAMPLED_OUTCOME_BYTES = 4 * 8 + 8 + 3  # an outcome the DP reads: next state (fl
 # where it is and where it lands, masks and indices. Goal-independent.
 CAR_BYTES = 1024
 # Per node of the flat track, while value iteration turns its successor values into the Q-grid (``_Expander`` of
-# learners.value_iteration): the (n, 9) int64 successor-row tables of every node, up to six alive while they are
-# formed (headings, speeds, their sums, the rows, the stall mask's choice, a temporary), and the gathered (n, 9)
-# float32 action costs with their transposed copy. Measured peaks of the flat stage (``flat.peak_rss_mib -
-# flat.rss_before_mib``, the scaling experiment: 390 to 460 bytes a node) stay below this plus the Q-grid, node values
-# and chunks (docs/results.md, Scaling).
+# learners.value_iteration, ``EXPAND_NODES`` nodes at a time): the (n, 9) int64 successor-row tables, up to six
+# alive while they are formed (headings, speeds, their sums, the rows, the stall mask's choice, a temporary), and the
+# gathered (n, 9) float32 action costs with their transposed copy.
 EXPAND_BYTES = N_ACTIONS * (6 * 8 + 2 * FLOAT)
+# Per node of the flat track beyond its Q-grid and node values: the successor values and the copy the Q-grid is
+# formed from, the domain's per-node tables, the blocks' successor rows. What the flat stage adds to the process
+# (``flat.peak_rss_mib - flat.rss_before_mib`` on random tracks of 24-100 tiles, tests/test_memory.py) is 150-154
+# bytes a node in all, Q-grid and values included; this keeps a margin.
+FLAT_NODE_BYTES = 128
 # Per car and goal: Q-learning's interpolated (G, N, A) costs, next costs and their masked copies, and the
 # (G, N, C, A) gathers behind each of them (also for the true-value tables).
 CAR_GOAL_BYTES = N_ACTIONS * FLOAT * CORNERS * 4
@@ -93,9 +97,11 @@ def cars_bytes(n_cars: int, n_goals: int, per_goal: int = CAR_GOAL_BYTES) -> int
 
 
 def flat_bytes(track: Track, spacing: GridSpacing, chunk_nodes: int = DEFAULT_CHUNK_NODES) -> int:
-    """The flat baseline learned by value iteration (the default learner): Q-grid, values, the Q-grid's expansion
-    from the successor values (``EXPAND_BYTES`` a node) and the chunks' working set."""
-    return _track_nodes(track, spacing) * ((N_ACTIONS + 2) * FLOAT + EXPAND_BYTES) + \
+    """The flat baseline learned by value iteration (the default learner): Q-grid, values and per-node tables
+    (``FLAT_NODE_BYTES``), the Q-grid's formation from the successor values (``EXPAND_BYTES`` a node of a chunk)
+    and the chunks' working set."""
+    nodes = _track_nodes(track, spacing)
+    return nodes * ((N_ACTIONS + 2) * FLOAT + FLAT_NODE_BYTES) + min(nodes, EXPAND_NODES) * EXPAND_BYTES + \
         chunk_nodes * N_ACTIONS * ROW_BYTES * 4
 
 
@@ -147,8 +153,9 @@ def flat_parts(track: Track, spacing: GridSpacing, learner=None) -> list[Part]:
         return [Part(f"flat Q-grid, values and working set ({size})", flat_bytes(track, spacing), _track_fix())]
     parts = [Part(f"flat Q-grid ({size})", nodes * N_ACTIONS * FLOAT, _track_fix())]
     if getattr(learner, "chunk_nodes", None) is not None:  # value iteration forms the Q-grid from successor values
-        parts.append(Part("successor rows and action costs while the Q-grid is formed", nodes * EXPAND_BYTES,
-                          _track_fix()))
+        parts.append(Part("successor values and per-node tables", nodes * FLAT_NODE_BYTES, _track_fix()))
+        parts.append(Part(f"forming the Q-grid, {EXPAND_NODES} nodes at a time",
+                          min(nodes, EXPAND_NODES) * EXPAND_BYTES, _track_fix()))
     block = spacing.tile_grid(True).n_nodes if set(track.tiles) - {"S"} else spacing.tile_grid(False).n_nodes
     return parts + _learner_parts(learner, 1, nodes, block, true_values=False)
 

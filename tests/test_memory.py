@@ -16,8 +16,10 @@ import ta_torch.memory
 from ta_torch.abstract import AbstractQLearning
 from ta_torch.domain import GridSpacing, TrackDomain
 from ta_torch.learners.settings import QLearning, ValueIteration
+from ta_torch.learners.value_iteration import EXPAND_NODES
 from ta_torch.memory import (
     EXPAND_BYTES,
+    FLAT_NODE_BYTES,
     ROW_BYTES,
     MemoryBudgetError,
     check_memory,
@@ -57,16 +59,17 @@ def test_m4_flat_q_grid_size():
     assert (straight, turn) == (21 * 21 * 36 * 5, 41 * 41 * 36 * 5)
     assert nodes == 48 * straight + 6 * turn == 5_625_720
     assert nodes * N_ACTIONS * 4 == 202_525_920  # 193 MiB
-    # and while value iteration forms it from the successor values, EXPAND_BYTES a node: about 15 times the Q-grid
-    assert flat_bytes(m4(), SPEC_GRID) == nodes * (11 * 4 + EXPAND_BYTES) + 16384 * N_ACTIONS * ROW_BYTES * 4
-    assert 2.5 * GiB < flat_bytes(m4(), SPEC_GRID) < 3.5 * GiB
+    # with the per-node tables, and the Q-grid formed from the successor values EXPAND_NODES nodes at a time
+    assert flat_bytes(m4(), SPEC_GRID) == nodes * (11 * 4 + FLAT_NODE_BYTES) + EXPAND_NODES * EXPAND_BYTES + \
+        16384 * N_ACTIONS * ROW_BYTES * 4
+    assert 0.9 * GiB < flat_bytes(m4(), SPEC_GRID) < 1.5 * GiB
 
 
 @pytest.mark.parametrize("learner", [None, ValueIteration(), QLearning()], ids=["default", "vi", "qlearning"])
 def test_paper_setting_fits_in_24_gib(learner):
     need = check_memory(m4(), SPEC_GRID, PAPER, available=24 * GiB, learner=learner, abstract=AbstractQLearning())
     assert set(need) == {"flat", "library", "abstract"}
-    assert need["flat"] < 3.5 * GiB
+    assert need["flat"] < 1.5 * GiB
     # the option sets alone: 100 goals x 275,220 live nodes x 2 floats (successor values and true costs)
     assert stored_sets_bytes(SPEC_GRID, PAPER) == 100 * (21 * 21 + 1088) * 180 * 2 * 4
     if isinstance(learner, QLearning):  # 9 action costs a node, and the (G, M, A) table the learner returns
@@ -151,16 +154,15 @@ def test_a_track_too_long_for_the_budget_is_refused_naming_its_size_and_the_sett
         compose_plan([f"track.tiles={'S' * 400}", "+method=flat"])
     message = str(info.value)
     assert re.search(r"the flat stage needs about \d+\.\d GiB \(flat Q-grid \(400 tiles, 31,752,000 nodes\) 1\.1 GiB, "
-                     r"successor rows and action costs while the Q-grid is formed 14\.9 GiB", message), message
+                     r"successor values and per-node tables 3\.8 GiB, forming the Q-grid", message), message
     assert "only 4.0 GiB is available; use a coarser grid (grid.dx, grid.dy) or a shorter track (track.n_tiles of " \
            "track=random, or track.tiles)" in message
     assert current_rss_bytes() - before < 0.5 * GiB
 
 
 # Measured (ta-torch +method=flat track=random track.n_tiles=<n> track.seed=1 track.closed=<lap> threads=1): what
-# the flat stage added to the process, flat.peak_rss_mib - flat.rss_before_mib (MiB), the largest of a lone run and
-# the scaling sweep's job (docs/results.md, Scaling)
-MEASURED_FLAT_MIB = {(24, 1, True): 1496.2, (50, 1, False): 3211.4, (100, 1, False): 5931.4}
+# the flat stage added to the process, flat.peak_rss_mib - flat.rss_before_mib (MiB), of a lone run
+MEASURED_FLAT_MIB = {(24, 1, True): 476.2, (50, 1, False): 1048.0, (100, 1, False): 1973.5}
 
 
 @pytest.mark.parametrize("key", sorted(MEASURED_FLAT_MIB))
@@ -168,7 +170,7 @@ def test_the_flat_estimate_bounds_the_measured_peaks(key):
     n, seed, closed = key
     track = random_track(n, seed, closed)
     need = sum(p.bytes for p in flat_parts(track, SPEC_GRID, ValueIteration()))
-    assert 1.1 * MEASURED_FLAT_MIB[key] * 2**20 <= need <= 1.6 * MEASURED_FLAT_MIB[key] * 2**20
+    assert 1.1 * MEASURED_FLAT_MIB[key] * 2**20 <= need <= 2.0 * MEASURED_FLAT_MIB[key] * 2**20
 
 
 def test_peak_rss_sees_an_allocation_inside_the_block():

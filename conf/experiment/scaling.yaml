@@ -21,15 +21,12 @@ threads: 1
 abstract:
   # An option that fails costs this many steps. It must exceed every completion cost of the lap: the default (1000)
   # is less than what is left of a lap of about 300 tiles or more, where failing would then look cheaper than
-  # driving on (a 400-tile course stops on its first tile). Not part of the stored option model's settings.
+  # driving on (a 400-tile course stops on its first tile); a run refuses a failure cost below 5 steps a tile of
+  # its track. Not part of the stored option model's settings.
   failure_cost: 10000.0
 
 hydra:
   mode: MULTIRUN
-  job:
-    config:
-      override_dirname:
-        exclude_keys: [experiment, library.dir, library.path, hydra.sweep.dir]
   sweep:
     dir: outputs/multirun/scaling/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:

@@ -62,6 +62,22 @@ def check_settings(learner, counts: tuple[str, ...]) -> None:
                             f"got {learner.failure_cost!r}")
 
 
+# A failed option's cost must exceed what the rest of any lap can cost, or the abstract learner prefers failing to
+# driving on. Laps cost about 3 steps a tile (m4: 149 steps over 54 tiles; random 400-tile laps 3.2-3.5): a failure
+# cost of at least FAILURE_STEPS_PER_TILE steps per tile of the track keeps a margin.
+FAILURE_STEPS_PER_TILE = 5
+
+
+def check_failure_cost(learner, n_tiles: int) -> None:
+    """Refuse a failure cost too small for a track of ``n_tiles`` tiles (see ``FAILURE_STEPS_PER_TILE``)."""
+    need = FAILURE_STEPS_PER_TILE * n_tiles
+    if learner.failure_cost < need:
+        raise AbstractError(f"abstract.failure_cost={learner.failure_cost:g} is below what the rest of a lap of this "
+                            f"{n_tiles}-tile track can cost ({FAILURE_STEPS_PER_TILE} steps a tile: {need}), so the "
+                            f"abstract learner would prefer failing an option to driving on; set "
+                            f"abstract.failure_cost={10 * need} (or more)")
+
+
 def fill_unseen(values: torch.Tensor, seen: torch.Tensor, failure_cost: float) -> torch.Tensor:
     """Completion values of one tile ``(n_cells, G)`` with the entries no sample reached filled pessimistically:
     an option no sample of a cell ran takes its worst value over the tile's other cells, and the failure cost

@@ -57,6 +57,7 @@ from ta_torch.threads import single_threaded_ops
 CHUNK_FLOATS = 1 << 18  # values per chunk at most with ``stops_first`` (1 MiB: 7 positions of 100 goals)
 KEEP = 4  # keep heading and speed: the action that moves a successor state
 GROUP_FLOATS = 1 << 15  # floats per (positions, headings, speeds, columns) slab processed at once (128 KiB)
+EXPAND_NODES = 1 << 18  # nodes per chunk when the Q-grid is formed from successor values (about 100 MiB of int64 rows)
 
 
 def step_rows(domain, state: torch.Tensor, tile: torch.Tensor) -> Rows:
@@ -267,10 +268,16 @@ class _Expander:
         self.live, self.mirror, self.n_h, self.n_s, self.cap = live, mirror, n_h, n_s, cap
 
     def __call__(self, successor: torch.Tensor) -> torch.Tensor:
+        """``successor (M, G)`` -> ``q (G, M, A)``, formed ``EXPAND_NODES`` nodes at a time (a loop over chunks of
+        nodes: the int64 successor rows of a whole long track would take several times its Q-grid)."""
         m, g = successor.shape
-        rows = successor_rows(torch.arange(m), self.n_h, self.n_s, banned=m,
-                              mirror=self.mirror if bool(self.mirror.any()) else None)
+        mirror = self.mirror if bool(self.mirror.any()) else None
         ext = torch.cat([successor, torch.full((1, g), BANNED)])
-        q = (ext.index_select(0, rows.reshape(-1)).add_(1.0)).view(m, N_ACTIONS, g).clamp_(max=self.cap)
-        q[~self.live] = self.cap
-        return q.permute(2, 0, 1).contiguous()
+        q = torch.empty((g, m, N_ACTIONS), dtype=ext.dtype)
+        for start in range(0, m, EXPAND_NODES):
+            nodes = torch.arange(start, min(start + EXPAND_NODES, m))
+            rows = successor_rows(nodes, self.n_h, self.n_s, banned=m, mirror=None if mirror is None else mirror[nodes])
+            part = ext.index_select(0, rows.reshape(-1)).add_(1.0).view(len(nodes), N_ACTIONS, g).clamp_(max=self.cap)
+            part[~self.live[nodes]] = self.cap
+            q[:, start:start + len(nodes)] = part.permute(2, 0, 1)
+        return q
