@@ -8,10 +8,17 @@ test_tensorboard, module fixtures among them) would otherwise leave both to ever
 
 from __future__ import annotations
 
+import os
+
 import pytest
 import torch
 
 from ta_torch.progress import DEFAULT_EVERY_S, configure
+
+# Under pytest-xdist (``pytest -n auto``) the workers share the machine's cores: each worker's torch gets its share
+# of them, so that workers x threads stays at the core count.
+if os.environ.get("PYTEST_XDIST_WORKER_COUNT"):
+    torch.set_num_threads(max(1, torch.get_num_threads() // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -43,7 +43,7 @@ BAD_CONFIGS = [
          r"track 'SSSLSSSS' is declared closed but its last exit pose .* set track\.closed=false or fix the tiles"),
     case("track.start=[0,0,5]", ValueError, r"track\.start heading must be a multiple of 10 degrees; got 5"),
     case(["track=random", "track.n_tiles=0"], ValueError,
-         r"^track\.tiles: track\.n_tiles must be a whole number from 1 to 100; got 0$"),
+         r"^track\.tiles: track\.n_tiles must be a whole number from 1 to 400; got 0$"),
     case(["track=random", "track.n_tiles=13", "track.closed=true"], ValueError,
          r"track\.closed=true: no closed track has 13 tiles \(a lap has an even number of tiles, 4 or more\)"),
     case(["stages.flat=false", "stages.hrl=false"], ValueError,
@@ -75,6 +75,11 @@ BAD_CONFIGS = [
     case(["low_level=qlearning", "low_level.n_steps=0"], ValueError, r"low_level\.n_steps " + POSITIVE + " 0"),
     case("abstract.option_step_limit=0", ValueError, r"abstract\.option_step_limit " + POSITIVE + " 0"),
     case("abstract.precompute=maybe", ValueError, r"abstract\.precompute must be true or false; got 'maybe'"),
+    case(["track.tiles=" + "S" * 250, "abstract.failure_cost=1000"], ValueError,
+         r"abstract\.failure_cost=1000 is below what the rest of a lap of this 250-tile track can cost \(5 steps a "
+         r"tile: 1250\), so the abstract learner would prefer failing an option to driving on; set "
+         r"abstract\.failure_cost=12500 \(or more\)"),
+    case("resume=maybe", ValueError, r"resume='maybe': must be true or false"),
     case(["abstract=qlearning", "abstract.explore_cars=0"], ValueError, r"abstract\.explore_cars " + POSITIVE + " 0"),
     case(["abstract=qlearning", "abstract.threads=0"], ValueError, r"abstract\.threads " + POSITIVE + " 0"),
     case("abstract.threads=-2", ValueError, r"abstract\.threads " + POSITIVE + " -2"),
