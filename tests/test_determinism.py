@@ -26,8 +26,9 @@ LEARNERS = {
     "qlearning": ["low_level=qlearning", "low_level.n_cars=128", "low_level.n_steps=200"],
     "value_iteration": ["low_level=value_iteration", "low_level.max_sweeps=60"],
 }
-# timings (and their ratio), where files went, and the files' sizes (their metadata record the timings)
-VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes", "drive_cpu_s", "car_steps_per_s", "warm_up_s"}
+# timings (and their ratio), where files went, the files' sizes (their metadata record the timings), memory peaks
+VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes", "drive_cpu_s", "car_steps_per_s", "warm_up_s",
+            "peak_rss_mib", "rss_before_mib"}
 
 
 @pytest.fixture(autouse=True)
