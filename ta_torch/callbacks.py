@@ -22,14 +22,14 @@ from ta_torch.errors import exit_on_user_error
 from ta_torch.experiment import library_need, obtain_library, obtain_option_model, plan
 from ta_torch.option_model import CONTEXTS
 from ta_torch.report.write import write_report
-from ta_torch.tb import Board
+from ta_torch.tb import Board, sweep_overrides
 
 log = logging.getLogger("ta_torch.callbacks")
 
 
 def _sweep_lines(config: DictConfig) -> list[str]:
-    params = OmegaConf.select(config, "hydra.sweeper.params") or {}
-    return [f"{k}={v}" for k, v in params.items()] + list(OmegaConf.select(config, "hydra.overrides.task") or [])
+    return sweep_overrides(OmegaConf.select(config, "hydra.sweeper.params"),
+                           OmegaConf.select(config, "hydra.overrides.task"))
 
 
 def swept_keys(config: DictConfig) -> set[str]:

@@ -179,6 +179,12 @@ def override_hparams(cfg: DictConfig, task: Iterable[str], sweep: Iterable[str] 
     return hparams, domains
 
 
+def sweep_overrides(params, task) -> list[str]:
+    """A sweep's override lines: its ``hydra.sweeper.params`` as ``key=values``, then its command line's overrides
+    (``hydra.overrides.task``; a later line of a key wins, as in Hydra's basic sweeper)."""
+    return [*(f"{k}={v}" for k, v in (params or {}).items()), *(task or [])]
+
+
 def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict[str, list | None]]:
     """The hparams of a run and their domains: ``override_hparams`` of the Hydra job writing into ``out_dir``,
     whose sweep is read from the ``multirun.yaml`` Hydra writes into the sweep's directory; outside Hydra (the Python
@@ -189,13 +195,13 @@ def job_hparams(cfg: DictConfig, out_dir: Path) -> tuple[dict[str, HParam], dict
     hc = HydraConfig.get() if HydraConfig.initialized() else None
     if hc is None or Path(hc.runtime.output_dir).resolve() != Path(out_dir).resolve():
         return core_hparams(cfg), {}
-    sweep = [*(f"{k}={v}" for k, v in (hc.sweeper.get("params") or {}).items()), *hc.overrides.task]
+    sweep = sweep_overrides(hc.sweeper.get("params"), hc.overrides.task)
     multirun = hc.mode == RunMode.MULTIRUN
     for folder in Path(out_dir).resolve().parents if multirun else ():  # a job's folder may be nested (a '/')
         if (folder / "multirun.yaml").is_file():
             saved = OmegaConf.load(folder / "multirun.yaml").hydra
             params = OmegaConf.select(saved, "sweeper.params", default=None) or {}
-            sweep = [*(f"{k}={v}" for k, v in params.items()), *saved.overrides.task]
+            sweep = sweep_overrides(params, saved.overrides.task)
             break
     return override_hparams(cfg, hc.overrides.task, sweep, OmegaConf.to_container(hc.runtime.choices))
 
