@@ -395,3 +395,49 @@ def start_pool(out):
     """Starts numba's thread pool (``fused.set_threads``)."""
     for i in prange(out.shape[0]):
         out[i] = i
+
+
+@_njit
+def entry_backup(code, steps, next_key, next_offset, spacing, size, row_of, w_next, failure_cost, out):
+    """``entry_values``' backup of one tile, ``W_k(n) = min_g Q_k(n, g)``, into ``out (R,)``: over rows ``(R, G)`` of
+    its context table (``code`` uint8, ``steps`` int32, ``next_key`` int32, ``next_offset (R, G, 2)`` float32), the
+    next tile's values ``w_next`` (float32, NaN for a node not in its table) at the rows ``row_of`` of its grid's nodes
+    (``spacing (2,)`` in x and y and ``size (4,)`` of that grid). The corners and weights of an end state are those of
+    ``model_keys.decode_corners``; a loop over rows and options instead of ``entry_values``' sparse product (the same
+    values up to float rounding)."""
+    n_rows, n_goals = code.shape
+    plane = size[2] * size[3]
+    for r in range(n_rows):
+        best = np.inf
+        for g in range(n_goals):
+            c = code[r, g]
+            q = np.float64(steps[r, g])
+            if c == 1:  # finished
+                pass
+            elif c != 0:  # failed or not run
+                q += failure_cost
+            else:  # went on: W_next interpolated at its end state over the corners in the next table
+                key = np.int64(next_key[r, g])
+                iy = (key // plane) % size[1]
+                ix = key // (plane * size[1])
+                base = key - (ix * size[1] + iy) * plane
+                t0 = min(max(ix + np.float64(next_offset[r, g, 0]) / spacing[0], 0.0), size[0] - 1.0)
+                t1 = min(max(iy + np.float64(next_offset[r, g, 1]) / spacing[1], 0.0), size[1] - 1.0)
+                x0 = min(np.floor(t0), max(size[0] - 2, 0))
+                y0 = min(np.floor(t1), max(size[1] - 2, 0))
+                fx, fy = t0 - x0, t1 - y0
+                x0i, y0i = np.int64(x0), np.int64(y0)
+                x1i, y1i = min(x0i + 1, size[0] - 1), min(y0i + 1, size[1] - 1)
+                stride = size[1] * plane
+                num, den = 0.0, 0.0
+                for corner in range(4):
+                    xi = x1i if corner >= 2 else x0i
+                    yi = y1i if corner % 2 == 1 else y0i
+                    w = (fx if corner >= 2 else 1.0 - fx) * (fy if corner % 2 == 1 else 1.0 - fy)
+                    v = w_next[row_of[base + xi * stride + yi * plane]]
+                    if w > 0 and not np.isnan(v):
+                        num += w * v
+                        den += w
+                q += num / den if den > 1e-9 else failure_cost
+            best = min(best, q)
+        out[r] = best

@@ -32,14 +32,16 @@ def snap(local: torch.Tensor, grid: UniformGrid, cells: int = 1) -> tuple[torch.
 
 
 def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every snapped state a car can enter a tile with, and the start state: ``(n, 4)`` states, ``(n,)`` keys.
+    """Every snapped state a car can enter a tile with, every grid corner of such a state, and the start state:
+    ``(n, 4)`` states, ``(n,)`` keys.
 
     A car that crossed the previous exit edge this step, with heading ``h`` and speed ``v`` after the step,
-    is at most ``v cos h`` past it: its node lies at most half a cell beyond that.
+    is at most ``v cos h`` past it: its nearest node lies at most half a cell beyond that, and the corners it is
+    interpolated from (``grid.locate``, in x and y) at most one cell beyond.
     """
     nodes = grid.node_coords()
     x, y, h, v = nodes.unbind(1)
-    reach = v * torch.cos(h) + cells * grid.spacing[0] / 2 + 1e-9
+    reach = v * torch.cos(h) + cells * grid.spacing[0] + 1e-9
     band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() <= math.pi / 2 + 1e-9) & (v > grid.spacing[3] / 2)
     start = torch.tensor([[START_X, 0.0, 0.0, 0.0]], dtype=nodes.dtype)
     local, key = snap(torch.cat([nodes[band], start]), grid, cells)

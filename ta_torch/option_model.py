@@ -14,6 +14,7 @@ edge: ``0 <= x <= v cos h``, ``|y| <= 0.5``, ``|h| < 90 deg`` and ``v > 0``, in 
   skipped: not run at all, because its true cost from there is at least the step limit or ``prune_margin``
   prunes it;
 - ``cell``: the goal cell it ended in;
+- ``steps``: the steps it took (to its end, its cut-off, or 0 when skipped);
 - its end state in the next tile's option frame (``next``): the nearest grid node (``next_key``, which also gives
   the exact heading and speed) and the offset of the position from it (``next_offset``, float32 metres rounded
   toward zero: within 2e-9 m, and the nearest node stays the nearest).
@@ -55,10 +56,11 @@ from ta_torch.store import Kind, StoreError, read_header, read_tensors, write
 from ta_torch.threads import map_workers, single_threaded_ops
 from ta_torch.track import exit_frame, make_track, tile_margin
 
-# 6: one outcome code, end states as the next tile's node and an offset, compressed; 5: options never speed up
-# straight on into a wall from a stop; 4: written by ta_torch.store (kind, dynamics version, checksums); 3: options
-# not run from an entry (hopeless, pruned) are stored as skipped; float64 snapping
-FORMAT_VERSION = "6"
+# 7: the steps each run took; the band holds every interpolation corner of an entry state; 6: one outcome code, end
+# states as the next tile's node and an offset, compressed; 5: options never speed up straight on into a wall from a
+# stop; 4: written by ta_torch.store (kind, dynamics version, checksums); 3: options not run from an entry (hopeless,
+# pruned) are stored as skipped; float64 snapping
+FORMAT_VERSION = "7"
 GOING, FINISHED, FAILED, SKIPPED = 0, 1, 2, 3  # outcome codes
 CONTEXTS = ("SS", "SL", "SR", "SF", "LS", "LL", "LR", "LF")
 _SWAP = str.maketrans("LR", "RL")
@@ -109,7 +111,7 @@ class ContextModel:
     """The outcome table of one context: a two-tile track (one tile before the finish) standing in for every tile
     of that context, and every option's outcome from each entry state seen so far."""
 
-    COLUMNS = ("code", "cell", "next_key", "next_offset")
+    COLUMNS = ("code", "cell", "steps", "next_key", "next_offset")
 
     def __init__(self, context: str, library: OptionLibrary, settings: ModelSettings):
         if context not in CONTEXTS:
@@ -127,7 +129,7 @@ class ContextModel:
         self.online = 0  # entry states simulated on demand (not in the stored table)
 
     def simulate(self, local: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Run every option from option-frame states ``(n, 4)`` in tile 0: the columns ``code, cell (n, G)``,
+        """Run every option from option-frame states ``(n, 4)`` in tile 0: the columns ``code, cell, steps (n, G)``,
         ``next_key (n, G)`` and ``next_offset (n, G, 2)`` (see the module docstring)."""
         n, g = local.shape[0], self.n_goals
         out, _, _ = self.simulate_pairs(local.repeat_interleave(g, 0), torch.arange(g).repeat(n))
@@ -160,7 +162,7 @@ class ContextModel:
         code[ran.finished] = FINISHED
         code[ran.failed] = FAILED
         code[hopeless] = SKIPPED
-        out = {"code": code, "cell": cell.to(cell_dtype(self.n_goals))}
+        out = {"code": code, "cell": cell.to(cell_dtype(self.n_goals)), "steps": ran.steps.to(torch.int32)}
         out["next_key"], out["next_offset"] = self.encode_next(code, ran.state)
         return out, ran.state, illegal
 
@@ -182,7 +184,7 @@ class ContextModel:
 
     def lookup(self, local: torch.Tensor, key: torch.Tensor) -> dict[str, torch.Tensor]:
         """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed,
-        skipped, cell, next_key (n, G)`` (``next_key``: the next tile's grid node nearest the end state, long) and
+        skipped, cell, steps, next_key (n, G)`` (``next_key``: the next tile's grid node nearest the end state, long) and
         ``pos (n,)``, the rows of the entries (``next_states`` gives the end states themselves)."""
         pos, found = self.outcomes.find(key)
         if not bool(found.all()):
@@ -193,7 +195,8 @@ class ContextModel:
             pos, found = self.outcomes.find(key)
         code = self.outcomes.get("code", pos)
         out = {"finished": code == FINISHED, "failed": code == FAILED, "skipped": code == SKIPPED,
-               "cell": self.outcomes.get("cell", pos).long(), "next_key": self.outcomes.get("next_key", pos).long(),
+               "cell": self.outcomes.get("cell", pos).long(), "steps": self.outcomes.get("steps", pos),
+               "next_key": self.outcomes.get("next_key", pos).long(),
                "pos": pos}
         return out
 
@@ -258,6 +261,7 @@ class ContextModel:
         n = header.stored_as("keys")[1][0] if "keys" in header.tensors and len(header.stored_as("keys")[1]) == 1 else 0
         g = library.n_goals
         shapes = {"keys": ((n,), torch.long), "code": ((n, g), torch.uint8), "cell": ((n, g), cell_dtype(g)),
+                  "steps": ((n, g), torch.int32),
                   "next_key": ((n, g), torch.int32), "next_offset": ((n, g, 2), torch.float32)}
         tensors = read_tensors(header, STORE_KIND, shapes, finite=("next_offset",))
         if bool((tensors["code"] > SKIPPED).any()):

@@ -17,19 +17,34 @@ from typing import NamedTuple
 
 import torch
 
+from ta_torch.entry_values import EntryValues
 from ta_torch.errors import ConfigError, check_positive_int
 from ta_torch.executor import OptionExecutor, run_options
 
 
 @dataclass
 class AbstractPolicy:
-    """Completion values of a track and the executor of the options they choose among."""
+    """The abstract values of a track and the executor of the options they choose among: completion values
+    ``C (K, n_cells, G)`` (the paper's), or values at every entry node (``entry``, ``entry_values.EntryValues``;
+    then ``completion`` is None)."""
 
-    completion: torch.Tensor  # (K, n_cells, G)
+    completion: torch.Tensor | None  # (K, n_cells, G)
     executor: OptionExecutor
+    entry: EntryValues | None = None
+
+    @property
+    def n_tiles(self) -> int:
+        return len(self.entry.context) if self.completion is None else self.completion.shape[0]
+
+    @property
+    def n_goals(self) -> int:
+        return self.executor.library.n_goals
 
     def parts(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(V_g(f_k(s)), C(k, c, g))`` of every option for cars entering ``tile`` through ``cell``, each ``(N, G)``."""
+        """``(V_g(f_k(s)), C(k, c, g))`` of every option for cars entering ``tile`` through ``cell``, each ``(N, G)``;
+        with entry values, ``(steps_g, onward_k)`` interpolated at the state (``EntryValues.parts``; ``cell`` unused)."""
+        if self.entry is not None:
+            return self.entry.parts(self.executor.frames.to_local(state, tile), tile, self.executor.library)
         return self.executor.true_costs(state, tile), self.completion[tile, cell]
 
     def scores(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
@@ -88,8 +103,8 @@ def lookahead_scores(policy: AbstractPolicy, state: torch.Tensor, tile: torch.Te
     every option of the next tile from ``s'_g`` in turn. Options that cannot finish in time score ``inf``. So the
     choice depends on the entry state itself, not only on its cell, and on the options' realised steps.
     """
-    n, g = state.shape[0], policy.completion.shape[2]
-    n_tiles = policy.completion.shape[0]
+    n, g = state.shape[0], policy.n_goals
+    n_tiles = policy.n_tiles
     executor = policy.executor
     costs = executor.true_costs(state, tile)  # (N, G)
     limit = (costs.reshape(-1).ceil() + slack).clamp(max=step_limit).long()
@@ -230,7 +245,7 @@ class HRLController:
         self.goal = torch.zeros_like(tile)
         self.cell = torch.zeros_like(tile)
         self.age = torch.zeros_like(tile)
-        self.failed = torch.zeros(len(tile), self.policy.completion.shape[2], dtype=torch.bool)
+        self.failed = torch.zeros(len(tile), self.policy.n_goals, dtype=torch.bool)
         self.goals: list[int] = []
         self.cutoffs = 0
         self.t = 0  # act() calls since reset: every car's step

@@ -209,12 +209,12 @@ def learn_abstract(track: Track, library: OptionLibrary, abstract: AbstractLearn
     warm_up_s = fused.warm_up()
     model, model_info = option_model(track, library, abstract, library_file, workers=workers)
     # the tables the abstract stage reads for the track's tiles, read (checked, decompressed) before it is timed: the
-    # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards,
-    # once the DP's outcome tables are freed: the two never need to be in memory at once)
+    # true costs, and the options' own tables where the stage runs options (the greedy lap reads them afterwards)
     runs_options = abstract.model_settings is None
     _, read_s = timed(lambda: library.read(track_kinds(track.tiles), None if runs_options else ("v_true",)))
     result, times = timed(lambda: abstract.learn(track, library, model=model, log=log))
-    check_finite("abstract", result.policy.completion)
+    policy = result.policy
+    check_finite("abstract", policy.completion if policy.entry is None else policy.entry.finite_values())
     return AbstractRun(track, library, abstract, result, times["cpu_s"], times["wall_s"], model_info, read_s,
                        warm_up_s)
 
@@ -226,13 +226,15 @@ class HRLLap(Lap):
     Attributes:
         decisions: every option choice (``policy.Decisions``: tile, cell, option, predicted and realised steps).
         options: the option chosen at each decision, in order; cutoffs: how many options were cut off.
-        cpu_s: the controller's CPU seconds for the lap (its look-ahead included).
+        cpu_s: the controller's CPU seconds for the lap (its look-ahead included); read_s: reading (checking,
+            decompressing) the options' tables it drives with, before the lap is timed (``timed``'s dict).
     """
 
     decisions: Decisions | None = None
     options: list = field(default_factory=list)
     cutoffs: int = 0
     cpu_s: float = 0.0
+    read_s: dict = field(default_factory=dict)
 
 
 def hrl_lap(run: AbstractRun, controller: ControllerSettings | None = None, max_steps: int = MAX_STEPS) -> HRLLap:
@@ -240,9 +242,11 @@ def hrl_lap(run: AbstractRun, controller: ControllerSettings | None = None, max_
     the CLI's)."""
     settings = ControllerSettings() if controller is None else controller
     ctl = HRLController(run.result.policy, run.abstract.option_step_limit, settings, run.abstract.failure_cost)
+    # the options' tables the lap drives with, read before it is timed (as the abstract stage's are)
+    _, read_s = timed(lambda: run.library.read(track_kinds(run.track.tiles)))
     lap, times = timed(lambda: drive(run.track, ctl, "hrl", max_steps))
     return HRLLap(lap.track, lap.policy, lap.states, lap.actions, lap.finished, ctl.decisions(), ctl.goals,
-                  ctl.cutoffs, times["cpu_s"])
+                  ctl.cutoffs, times["cpu_s"], read_s)
 
 
 __all__ = [

@@ -8,3 +8,4 @@ failure_cost: 1000.0
 seed: ${seed}
 threads: 1               # the stage's batches are small: more threads mostly spin
 precompute: true         # outcome tables of every tile context, built once per library and saved beside it
+values: cell             # cell: the paper's completion C(k, c, g) per goal cell; entry: values at every entry node

@@ -23,16 +23,27 @@ from dataclasses import asdict, dataclass
 import torch
 
 from ta_torch.abstract.base import AbstractError, AbstractResult, check_settings, fill_unseen
+from ta_torch.entry_values import solve_entry_values
 from ta_torch.executor import OptionExecutor
 from ta_torch.frames import TrackFrames
 from ta_torch.learners.result import no_log
 from ta_torch.model_keys import decode_state, first_of_each, snap
-from ta_torch.option_model import ContextModel, ModelSettings, OptionModelError, going_on, tile_context
+from ta_torch.option_model import (
+    ContextModel,
+    ModelSettings,
+    OptionModelError,
+    build_tables,
+    going_on,
+    tile_context,
+    track_contexts,
+)
 from ta_torch.options import OptionLibrary
 from ta_torch.policy import AbstractPolicy
 from ta_torch.sim import start_states
 from ta_torch.threads import torch_threads
 from ta_torch.track import Track
+
+VALUES = ("cell", "entry")
 
 
 @dataclass
@@ -51,6 +62,9 @@ class AbstractDP:
         seed: seed of the sample selection.
         precompute: the app builds every context's outcome table once per library and saves it beside the
             library (``option_model``); false: options are simulated from the states reached, in every run.
+        values: ``"cell"``: the paper's completion ``C(k, c, g)``, one value per goal cell, on the sampled model;
+            ``"entry"``: values at every entry node of the option model (``entry_values``: the lap's argmin reads
+            the exit state of each option, not only its cell); needs ``precompute`` and ``snap_cells=1``.
     """
 
     samples_per_cell: int = 4
@@ -62,6 +76,7 @@ class AbstractDP:
     seed: int = 0
     threads: int | None = 1
     precompute: bool = True
+    values: str = "cell"
 
     def __post_init__(self):
         check_settings(self, ("samples_per_cell", "option_step_limit", "stuck_slack", "snap_cells"))
@@ -70,6 +85,12 @@ class AbstractDP:
             raise AbstractError(f"abstract.prune_margin must be null or a finite number of steps >= 0; got {margin!r}")
         if not isinstance(self.precompute, bool):
             raise AbstractError(f"abstract.precompute must be true or false; got {self.precompute!r}")
+        if self.values not in VALUES:
+            raise AbstractError(f"abstract.values must be one of {', '.join(VALUES)}; got {self.values!r}")
+        if self.values == "entry" and (not self.precompute or self.snap_cells != 1):
+            raise AbstractError("abstract.values=entry reads the stored option model at every entry node: it needs "
+                                f"abstract.precompute=true and abstract.snap_cells=1; got precompute={self.precompute}, "
+                                f"snap_cells={self.snap_cells}")
 
     def describe(self) -> dict:
         return {"name": "dp", **asdict(self)}
@@ -102,7 +123,18 @@ class AbstractDP:
                 raise OptionModelError(f"option model {name} was built with {table.settings}, but abstract has "
                                        f"{self.outcome_settings}")
         with torch_threads(self.threads):
+            if self.values == "entry":
+                return self._learn_entry(track, library, dict(model or {}))
             return self._learn(track, library, log, dict(model or {}))
+
+    def _learn_entry(self, track: Track, library: OptionLibrary, contexts: dict[str, ContextModel]) -> AbstractResult:
+        for name in track_contexts(track.tiles):  # tables the app did not hand over are built here, in memory
+            if name not in contexts:
+                contexts.update({c: t for c, (t, _) in build_tables(library, self.outcome_settings, [name]).items()})
+        values = solve_entry_values(track, contexts, self.failure_cost)
+        stats = {"entry_rows": {name: len(values.tables[name].outcomes) for name in sorted(values.tables)},
+                 "contexts": sorted(values.tables)}
+        return AbstractResult(AbstractPolicy(None, OptionExecutor(library, TrackFrames(track)), values), stats)
 
     def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractResult:
         gen = torch.Generator().manual_seed(self.seed)

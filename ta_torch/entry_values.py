@@ -1,0 +1,238 @@
+"""Values over entry states: the abstract MDP solved at every entry node of the option model, for the lap's argmin.
+
+The paper's completion value ``C(k, c, g)`` is one number per goal cell: a mean over the states a car can enter
+tile ``k`` with through cell ``c``. Two entry states of a cell can differ by several steps to the finish (a car on
+the centre line or drifting to the wall), and an argmin over such means cannot tell them apart. Here the abstract
+values are kept per entry state instead, on the grid nodes of the option model's entry band (``option_model``),
+and read at a car's state by the same multilinear interpolation as the options' own values:
+
+    Q_k(n, g) = steps_g(n) + onward_k(n, g)
+    onward_k(n, g) = 0                      option g from node n crossed the finish line
+                   = failure_cost           it was cut off (or not run: it cannot finish in time)
+                   = W_{k+1}(s'_g(n))       it went on into tile k + 1 at s'_g(n)
+    W_k(n) = min_g Q_k(n, g)
+
+``steps_g(n)`` is the steps option g took from node n on tile k's context (the model's ``steps`` column: what the
+option did, not its learned estimate), and ``W_{k+1}(s')`` interpolates ``W_{k+1}`` over the corners of ``s'`` (in
+x and y; heading and speed are on the grid's lattice). A track only leads forward, so one backward pass over its
+tiles solves this model exactly (``solve_entry_values``): this is the hierarchically optimal value of the model,
+where the cell completion is the recursively optimal one of the paper (the exit state of an option matters to what
+follows, not only its cell).
+
+A car entering tile ``k`` at state ``s`` scores each option ``sum_c w_c Q_k(n_c, g)`` over the corners ``n_c`` of
+``s`` with weights ``w_c`` (``EntryValues.parts``): read from the tables, no option is run. Corners outside the
+table (none, for states that enter a tile from the previous one; ``entry_band`` holds every corner) are left out
+and the weights of the others rescaled; a state with no corner in the table scores ``failure_cost`` for every
+option.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+import ta_torch.fused_kernels as kernels
+from ta_torch import fused
+from ta_torch.model_keys import decode_corners
+from ta_torch.option_model import FINISHED, GOING, ContextModel, tile_context
+from ta_torch.options import OptionLibrary
+from ta_torch.track import Track
+
+
+@dataclass
+class _Landings:
+    """Every row's outcomes of one context table, flattened over (row, option): ``code, steps (P,)`` with
+    ``P = R * G``, and for the runs that went on the corners of their end state in the next tile's grid,
+    ``node (P, C)`` and ``weight (P, C)`` (0 for the others)."""
+
+    code: torch.Tensor
+    steps: torch.Tensor
+    node: torch.Tensor
+    weight: torch.Tensor
+
+
+def landings(table: ContextModel, pos: torch.Tensor) -> _Landings:
+    """``_Landings`` of rows ``pos (n,)`` of ``table``, flattened over ``(n, G)``."""
+    code = table.outcomes.get("code", pos).reshape(-1)
+    steps = table.outcomes.get("steps", pos).reshape(-1).float()
+    key = table.outcomes.get("next_key", pos).reshape(-1)
+    offset = table.outcomes.get("next_offset", pos).reshape(-1, 2)
+    going = code == GOING
+    if table.track.n_tiles > 1:
+        corners = decode_corners(key, offset, table.next_set.grid)
+        node, weight = corners.index, corners.weight.float() * going[:, None]
+    else:  # a finish context: nothing goes on
+        node, weight = torch.zeros(len(code), 1, dtype=torch.long), torch.zeros(len(code), 1)
+    return _Landings(code, steps, node, weight)
+
+
+@dataclass
+class EntryValues:
+    """``W_k`` over the rows of each tile's context table and how to read ``Q_k(s, g)`` at any entry state.
+
+    Attributes:
+        tables: the option model's context tables by name (``option_model.ContextModel``).
+        context: ``(K,)`` names: tile ``k``'s context (``option_model.tile_context``).
+        values: ``(K, R + 1)`` float32: ``W_k`` at row ``r`` of tile ``k``'s table (``R``: the most rows of a
+            table), NaN past a table's rows; the last column is always NaN (the row of a node not in a table).
+        failure_cost: the cost of an option that was cut off or could not finish in time.
+    """
+
+    tables: dict[str, ContextModel]
+    context: list[str]
+    values: torch.Tensor
+    failure_cost: float
+    _row_of: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
+
+    @property
+    def n_goals(self) -> int:
+        return next(iter(self.tables.values())).n_goals
+
+    def finite_values(self) -> torch.Tensor:
+        """``W_k`` at every row of every tile's table, flattened (the NaN padding left out)."""
+        return torch.cat([self.values[k, :len(self.tables[name].outcomes)] for k, name in enumerate(self.context)])
+
+    def row_of(self, name: str) -> torch.Tensor:
+        """``(M + 1,)`` long: the row of every grid node of context ``name``'s tile grid in its table, ``R`` (the NaN
+        column of ``values``) for a node not in it (and for index ``M``, a padding corner)."""
+        if name not in self._row_of:
+            table = self.tables[name]
+            rows = torch.full((table.grid.n_nodes + 1,), self.values.shape[1] - 1, dtype=torch.long)
+            keys = table.outcomes.keys
+            rows[keys] = torch.arange(len(keys))  # distinct keys: a plain write
+            self._row_of[name] = rows
+        return self._row_of[name]
+
+    def onward(self, tile: torch.Tensor, land: _Landings) -> torch.Tensor:
+        """``(P,)`` ``onward_k(n, g)`` of the flattened outcomes ``land`` of cars in tiles ``tile (P,)`` (see the
+        module docstring)."""
+        out = torch.where(land.code == FINISHED, 0.0, self.failure_cost)
+        going = (land.code == GOING).nonzero().flatten()
+        if len(going):
+            nxt = tile.index_select(0, going) + 1
+            width = self.values.shape[1]
+            # the next tiles of these cars may be of several contexts: a loop over the contexts, batched over cars
+            rows = torch.empty_like(land.node.index_select(0, going))
+            names = [self.context[k] for k in range(len(self.context))]
+            for name in sorted({names[int(k)] for k in torch.unique(nxt)}):
+                of = torch.tensor([n == name for n in names]).index_select(0, nxt).nonzero().flatten()
+                rows[of] = self.row_of(name).index_select(0, land.node.index_select(0, going[of]).reshape(-1)).view(
+                    len(of), -1)  # distinct cars: a plain write
+            flat = (nxt[:, None] * width + rows).reshape(-1)
+            value = self.values.view(-1).index_select(0, flat).view(rows.shape)
+            out = out.index_copy(0, going, read_corners(value, land.weight.index_select(0, going), self.failure_cost))
+        return out
+
+    def parts(self, local: torch.Tensor, tile: torch.Tensor, library: OptionLibrary) -> tuple[torch.Tensor, ...]:
+        """``(steps, onward)``, each ``(N, G)``: ``sum_c w_c steps_g(n_c)`` and ``sum_c w_c onward_k(n_c, g)`` over the
+        corners ``n_c`` of cars entering tiles ``tile (N,)`` at option-frame states ``local (N, 4)``; their sum is
+        the interpolated ``Q_k(s, g)``. Corners outside the table are left out (see the module docstring)."""
+        n, g = local.shape[0], self.n_goals
+        steps, onward = torch.empty(n, g), torch.empty(n, g)
+        names = self.context
+        for name in sorted({names[int(k)] for k in torch.unique(tile)}):  # a loop over contexts, batched over cars
+            of = torch.tensor([c == name for c in names]).index_select(0, tile).nonzero().flatten()
+            table = self.tables[name]
+            corners = library.sets[name[0]].grid.locate(local.index_select(0, of))
+            rows = self.row_of(name).index_select(0, corners.index.reshape(-1))  # (m * C,)
+            present = rows < len(table.outcomes)
+            land = landings(table, torch.where(present, rows, 0))
+            k = tile.index_select(0, of).repeat_interleave(corners.index.shape[1] * g)
+            c = corners.index.shape[1]
+            weight = (corners.weight.float().reshape(-1) * present).view(-1, c)  # (m, C)
+            per_corner = torch.stack([land.steps, self.onward(k, land)], 1).view(len(of), c, g, 2)
+            w = weight[:, :, None].expand(-1, -1, g).transpose(1, 2)  # (m, G, C)
+            both = [read_corners(per_corner[..., i].transpose(1, 2), w, self.failure_cost if i else 0.0)
+                    for i in range(2)]
+            steps[of], onward[of] = both  # distinct cars: plain writes
+        return steps, onward
+
+
+def read_corners(value: torch.Tensor, weight: torch.Tensor, missing: float) -> torch.Tensor:
+    """``(..., )`` the weighted mean ``sum_c w_c v_c / sum_c w_c`` over the last dimension of ``value`` and ``weight``
+    ``(..., C)``, leaving out corners whose value is NaN; ``missing`` where no corner with weight is left."""
+    known = ~torch.isnan(value) & (weight > 0)
+    w = torch.where(known, weight, 0.0)
+    total = w.sum(-1)
+    mean = (torch.where(known, value, 0.0) * w).sum(-1) / total.clamp(min=1e-12)
+    return torch.where(total > 1e-9, mean, missing)
+
+
+def _pair(ev: EntryValues, table: ContextModel, nxt: str, failure_cost: float):
+    """``(base (P,), matrix)`` of a tile of ``table``'s context followed by a tile of context ``nxt`` (``""``: the
+    finish), over its ``P = R * G`` outcomes: ``Q = base + matrix @ W_next``. ``base``: the steps, plus
+    ``failure_cost`` for an option cut off, not run, or landing where the next table has no corner; ``matrix``: the
+    sparse ``(P, R')`` interpolation of ``W_next`` at the outcomes that went on (rows of the others empty), None at
+    the finish."""
+    p = len(table.outcomes) * table.n_goals
+    land = landings(table, torch.arange(len(table.outcomes)))
+    going = land.code == GOING
+    if not nxt or not bool(going.any()):
+        return torch.where(land.code == FINISHED, land.steps, land.steps + failure_cost), None
+    sentinel = ev.values.shape[1] - 1
+    rows = ev.row_of(nxt).index_select(0, land.node.reshape(-1)).view(land.node.shape)
+    weight = land.weight * (rows < sentinel)
+    total = weight.sum(1, keepdim=True)
+    ok = going & (total[:, 0] > 1e-9)
+    weight = torch.where(ok[:, None], weight / total.clamp(min=1e-12), 0.0)
+    rows = torch.where(rows < sentinel, rows, 0)
+    crow = torch.cat([torch.zeros(1, dtype=torch.long), (ok.long() * rows.shape[1]).cumsum(0)])
+    matrix = torch.sparse_csr_tensor(crow, rows[ok].reshape(-1), weight[ok].reshape(-1), size=(p, sentinel),
+                                     check_invariants=False)
+    return torch.where(land.code == FINISHED, land.steps, land.steps + failure_cost * ~ok), matrix
+
+
+def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_cost: float) -> EntryValues:
+    """``W_k`` at every row of each tile's context table, by one backward pass over the tiles (see the module
+    docstring). ``tables``: the option model's tables of the track's contexts (``option_model.obtain_model``).
+
+    On the compiled path (numba) a tile is one loop over its table's rows and options (``fused_kernels.entry_backup``);
+    on the torch path, per pair of contexts (a tile's and its successor's), the interpolation of ``W_{k+1}`` at every
+    outcome that went on is one sparse ``(P, R')`` matrix (made once), and a tile one sparse matrix-vector product and
+    a min over the options. The two agree up to float rounding."""
+    names = [tile_context(track.tiles, k) for k in range(track.n_tiles)]
+    missing = sorted(set(names) - set(tables))
+    if missing:
+        raise KeyError(f"option model tables missing for contexts {', '.join(missing)}")
+    width = max(len(tables[n].outcomes) for n in set(names)) + 1
+    ev = EntryValues({n: tables[n] for n in set(names)}, names, torch.full((track.n_tiles, width), float("nan")),
+                     float(failure_cost))
+    compiled = fused.available()
+    pairs: dict[tuple[str, str], tuple[torch.Tensor, torch.Tensor | None]] = {}
+    for k in reversed(range(track.n_tiles)):  # a loop over tiles, batched over every (row, option) of a table
+        name, table = names[k], tables[names[k]]
+        r, g = len(table.outcomes), table.n_goals
+        nxt = names[k + 1] if k + 1 < track.n_tiles else ""
+        if compiled:
+            ev.values[k, :r] = _backup_compiled(ev, table, nxt, k, failure_cost)
+            continue
+        if (name, nxt) not in pairs:
+            pairs[(name, nxt)] = _pair(ev, table, nxt, failure_cost)
+        base, matrix = pairs[(name, nxt)]
+        q = base
+        if matrix is not None:
+            w_next = ev.values[k + 1, :-1].nan_to_num(float(failure_cost))  # padding rows: never read
+            q = base + torch.mv(matrix, w_next)
+        ev.values[k, :r] = q.view(r, g).amin(1)
+    return ev
+
+
+def _backup_compiled(ev: EntryValues, table: ContextModel, nxt: str, k: int, failure_cost: float) -> torch.Tensor:
+    """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba)."""
+    n = len(table.outcomes)
+    cols = {c: table.outcomes.columns[c][:n].contiguous().numpy() for c in ("code", "steps", "next_key", "next_offset")}
+    if nxt:
+        grid = table.next_set.grid
+        row_of, w_next = ev.row_of(nxt).numpy(), ev.values[k + 1].contiguous().numpy()
+    else:  # the finish: nothing goes on
+        grid, row_of, w_next = table.grid, np.zeros(1, dtype=np.int64), np.full(1, np.nan, dtype=np.float32)
+    out = np.empty(n, dtype=np.float32)
+    kernels.entry_backup(cols["code"], cols["steps"], cols["next_key"], cols["next_offset"],
+                         np.asarray(grid.spacing[:2], dtype=np.float64), np.asarray(grid.size, dtype=np.int64),
+                         row_of, w_next, float(failure_cost), out)
+    return torch.from_numpy(out)
+
+
+__all__ = ["EntryValues", "landings", "read_corners", "solve_entry_values"]
