@@ -22,8 +22,9 @@ def _lap(result: dict) -> str:
 
 
 def summary(results: dict, out_dir: str) -> str:
-    """What a run prints at its end: each stage's lap and learning CPU, the regret and speed-up, and where its
-    outputs are. ``results`` as ``experiment.run`` returns them."""
+    """What a run prints at its end: each stage's lap and learning CPU, the regret, the speed-up and the speed-up end
+    to end (the lap controller's CPU counted with the abstract stage's), and where its outputs are. ``results`` as
+    ``experiment.run`` returns them."""
     lines = [f"ta-torch: {results.get('track', '?')}"
              + (" (complete before: not run again; resume=false runs it again)" if results.get("reused") else "")]
     if "flat" in results:
@@ -39,6 +40,9 @@ def summary(results: dict, out_dir: str) -> str:
         lines.append(f"  regret {100 * results['regret']:.1f}%")
     if results.get("speedup") is not None:
         lines.append(f"  speed-up {results['speedup']:.1f}x (flat CPU / abstract stage CPU)")
+    if results.get("speedup_end_to_end") is not None:
+        lines.append(f"  speed-up end to end {results['speedup_end_to_end']:.1f}x "
+                     "(flat CPU / (abstract stage CPU + lap controller CPU))")
     lines.append(f"  outputs: {out_dir}")
     return "\n".join(lines)
 

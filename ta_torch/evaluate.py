@@ -99,3 +99,16 @@ def speedup(hrl: dict | None, flat: dict | None) -> float | None:
     if hrl is None or flat is None or not hrl.get("cpu_s"):
         return None
     return flat["cpu_s"] / hrl["cpu_s"]
+
+
+def speedup_end_to_end(hrl: dict | None, flat: dict | None) -> float | None:
+    """Flat learning CPU seconds over the HRL stage's abstract stage and lap controller together
+    (``flat.cpu_s / (hrl.cpu_s + hrl.drive_cpu_s)``): what ``speedup`` leaves out is the controller's look-ahead,
+    which runs options on the track at every tile entry. None when a stage or either HRL time is missing, or the
+    two took no measurable time."""
+    if hrl is None or flat is None or flat.get("cpu_s") is None:
+        return None
+    abstract, controller = hrl.get("cpu_s"), hrl.get("drive_cpu_s")
+    if abstract is None or controller is None or not abstract + controller:
+        return None
+    return flat["cpu_s"] / (abstract + controller)

@@ -27,7 +27,7 @@ from ta_torch.checkpoint import FORMAT_VERSION as CHECKPOINT_FORMAT
 from ta_torch.checkpoint import Checkpoint
 from ta_torch.domain import GridSpacing
 from ta_torch.errors import ConfigError, UserError, check_positive_int
-from ta_torch.evaluate import regret, speedup
+from ta_torch.evaluate import regret, speedup, speedup_end_to_end
 from ta_torch.io import atomic_write_json
 from ta_torch.memory import check_memory
 from ta_torch.partition import Partition, PseudoReward
@@ -269,6 +269,7 @@ def run(cfg: DictConfig, out_dir: Path | str) -> dict:
         if cfg.stages.flat and cfg.stages.hrl:
             results["regret"] = regret(results["hrl"], results["flat"])
             results["speedup"] = speedup(results["hrl"], results["flat"])
+            results["speedup_end_to_end"] = speedup_end_to_end(results["hrl"], results["flat"])
         if OmegaConf.select(cfg, "figures", default=False):
             from ta_torch.plots import save_figures  # matplotlib is imported only when figures are asked for
 

@@ -24,7 +24,7 @@ STAGES = ("flat", "hrl", "peer")
 # the metrics of every run's HParams entry, in table order; a run writes those it has (``final_metrics``)
 # (TensorBoard ticks the first five: the laps and CPU times of the flat baseline and the HRL stage, and the regret)
 METRICS = ("final/flat_steps", "final/hrl_steps", "final/flat_cpu_s", "final/hrl_cpu_s", "final/regret",
-           "final/speedup", "final/peer_steps", "final/peer_cpu_s", *(f"final/{s}_finished" for s in STAGES))
+           "final/speedup", "final/speedup_end_to_end", "final/peer_steps", "final/peer_cpu_s", *(f"final/{s}_finished" for s in STAGES))
 HPARAMS_RUN = "hparams"  # the subdirectory of tb/ that holds the HParams session and its metric values
 # overrides that say where files go or what is printed, never what is computed: not hyper-parameters
 NOT_HPARAMS = ("library.dir", "checkpoint", "progress", "tensorboard", "figures")
@@ -43,7 +43,7 @@ def final_metrics(results: dict) -> dict[str, float]:
             if r["finished"]:
                 metrics[f"final/{stage}_steps"] = float(r["steps"])
             metrics[f"final/{stage}_cpu_s"] = float(r["cpu_s"])
-    for key in ("regret", "speedup"):
+    for key in ("regret", "speedup", "speedup_end_to_end"):
         if results.get(key) is not None:
             metrics[f"final/{key}"] = float(results[key])
     return metrics

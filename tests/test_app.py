@@ -11,6 +11,7 @@ from reference_sim import replay_trajectory
 
 from ta_torch.app import CONF_DIR, plan, run, summary
 from ta_torch.errors import ConfigError
+from ta_torch.evaluate import speedup, speedup_end_to_end
 from ta_torch.resume import completed_results
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
@@ -60,7 +61,11 @@ def test_end_to_end_run_writes_results_and_trajectories_that_replay(tmp_path):
     assert results["flat"]["finished"] and results["hrl"]["finished"]
     assert on_disk["regret"] == pytest.approx(
         (on_disk["hrl"]["steps"] - on_disk["flat"]["steps"]) / on_disk["hrl"]["steps"])
-    assert on_disk["speedup"] > 0
+    assert on_disk["speedup"] == pytest.approx(on_disk["flat"]["cpu_s"] / on_disk["hrl"]["cpu_s"])
+    # end to end: the lap controller's CPU counted with the abstract stage's
+    assert on_disk["speedup_end_to_end"] == pytest.approx(
+        on_disk["flat"]["cpu_s"] / (on_disk["hrl"]["cpu_s"] + on_disk["hrl"]["drive_cpu_s"]))
+    assert on_disk["speedup_end_to_end"] < on_disk["speedup"]
     assert on_disk["config"]["track"]["tiles"] == "SSLSSR"
     decisions = on_disk["hrl"]["decisions"]  # every option choice, with its prediction and the steps it took
     assert sum(decisions["steps"]) == on_disk["hrl"]["steps"] and decisions["tile"][0] == 0
@@ -71,7 +76,7 @@ def test_end_to_end_run_writes_results_and_trajectories_that_replay(tmp_path):
 def test_a_switched_off_stage_is_absent(tmp_path):
     cfg = _cfg(["track.tiles=SSS", "stages.hrl=false", "tensorboard=false", *TINY])
     results = run(cfg, tmp_path)
-    assert "hrl" not in results and "regret" not in results and "speedup" not in results
+    assert not {"hrl", "regret", "speedup", "speedup_end_to_end"} & set(results)
     assert not (tmp_path / "trajectories" / "hrl.json").exists()
 
 
@@ -97,16 +102,28 @@ def test_a_run_that_ended_is_not_run_again_for_the_same_config(tmp_path):
 def test_the_end_of_run_summary_is_short_and_rounded():
     results = {"track": "SSLS", "flat": {"steps": 15, "finished": True, "cpu_s": 1.23456},
                "hrl": {"steps": 19, "finished": True, "cpu_s": 0.031234, "drive_cpu_s": 0.17777},
-               "regret": 0.2105263, "speedup": 39.52345}
+               "regret": 0.2105263, "speedup": 39.52345, "speedup_end_to_end": 5.93287}
     text = summary(results, "outputs/runs/x")
     assert text.splitlines() == ["ta-torch: SSLS",
                                  "  flat  lap 15 steps, learned in 1.2 s CPU",
                                  "  hrl   lap 19 steps, abstract stage 0.03 s CPU, lap controller 0.18 s CPU",
                                  "  regret 21.1%",
                                  "  speed-up 39.5x (flat CPU / abstract stage CPU)",
+                                 "  speed-up end to end 5.9x (flat CPU / (abstract stage CPU + lap controller CPU))",
                                  "  outputs: outputs/runs/x"]
     results["hrl"].update(finished=False, steps=None)
     assert "hrl   lap not finished" in summary(results, "d")
+    results["speedup_end_to_end"] = None  # an old results.json, or a controller time missing: no line
+    assert "end to end" not in summary(results, "d")
+
+
+def test_speedup_end_to_end_counts_the_lap_controller():
+    flat, hrl = {"cpu_s": 12.0}, {"cpu_s": 0.5, "drive_cpu_s": 1.5}
+    assert speedup(hrl, flat) == 24.0 and speedup_end_to_end(hrl, flat) == 6.0
+    assert speedup_end_to_end({"cpu_s": 0.5}, flat) is None  # no controller time recorded
+    assert speedup_end_to_end(hrl, None) is None and speedup_end_to_end(None, flat) is None
+    assert speedup_end_to_end({"cpu_s": 0.0, "drive_cpu_s": 0.0}, flat) is None
+    assert speedup_end_to_end({"cpu_s": 0.0, "drive_cpu_s": 2.0}, flat) == 6.0
 
 
 def test_transfer_reuses_the_library_without_relearning(tmp_path):

@@ -75,6 +75,8 @@ def test_final_metrics_match_results_json(tiny_run):
     assert final.Scalars("final/hrl_steps")[-1].value == on_disk["hrl"]["steps"]
     assert final.Scalars("final/regret")[-1].value == pytest.approx(on_disk["regret"])
     assert final.Scalars("final/speedup")[-1].value == pytest.approx(on_disk["speedup"], rel=1e-5)
+    assert final.Scalars("final/speedup_end_to_end")[-1].value == pytest.approx(on_disk["speedup_end_to_end"],
+                                                                                rel=1e-5)
     # the one-value metrics are in the HParams run only, not among the learning curves
     assert not any(tag.startswith("final/") for tag in events.Tags()["scalars"])
 
