@@ -371,9 +371,9 @@ def test_transfer_random_sweep_learns_one_library_and_summarises(tmp_path):
 # ---- the report on hand-written results ----
 
 def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x5x4", seed=None, method="dp",
-         learner="ValueIteration", config=None, sizes=None, **extra) -> None:
+         learner="ValueIteration", config=None, sizes=None, drive=None, **extra) -> None:
     """A results.json: ``flat``/``hrl`` are (steps or None, CPU s[, library CPU s[, model CPU s]]); ``sizes``:
-    (library bytes, option model bytes)."""
+    (library bytes, option model bytes); ``drive``: the lap controller's CPU s (``hrl.drive_cpu_s``)."""
     cfg = {} if seed is None else {"seed": seed, "low_level": {"_target_": f"ta_torch.learners.settings.{learner}",
                                                                **({"seed": seed} if learner == "QLearning" else {})}}
     results = {"track": tiles, **extra, "config": {**cfg, **(config or {})}}
@@ -385,6 +385,8 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
         results["hrl"] = {"steps": hrl[0], "finished": hrl[0] is not None, "cpu_s": hrl[1], "wall_s": hrl[1],
                           "partition": partition, "abstract": abstract,
                           "library": {"path": "lib.safetensors", "loaded": True, "cpu_s": hrl[2]}}
+        if drive is not None:
+            results["hrl"]["drive_cpu_s"] = drive
         if len(hrl) > 3:
             results["hrl"]["option_model"] = {"built": [], "loaded": ["SS"], "cpu_s": hrl[3]}
         if sizes is not None:  # (library bytes, option model bytes)
@@ -396,7 +398,7 @@ def _job(folder: Path, name: str, tiles: str, flat=None, hrl=None, partition="5x
 
 def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_not_finished(tmp_path):
     _job(tmp_path, "0_track=m1", STANDARD_TRACKS["m1"], flat=(20, 10.0), hrl=(25, 1.0, 50.0, 7.0), regret=0.2,
-         speedup=10.0)
+         speedup=10.0, drive=1.5)
     _job(tmp_path, "1_track=m2", STANDARD_TRACKS["m2"], flat=(None, 30.0), hrl=(None, 2.0, 50.0), regret=None,
          speedup=15.0)
     _job(tmp_path, "2_track=m3", STANDARD_TRACKS["m3"], hrl=(130, 3.0, 50.0))  # flat stage off
@@ -404,8 +406,9 @@ def test_tables_report_prints_the_papers_numbers_and_never_a_number_for_a_lap_no
     md = write_report(tmp_path, "tables").read_text()
     assert "| m1 | ? | 1 | 1/1 | 20 | 10.0 | 10.0 | 20 | 600 |" in md
     assert "| m2 | ? | 1 | 0/1 | not finished | 30.0 | 30.0 | 75 | 3350 |" in md
-    assert ("| m1 | DP, stored option model | 1 | 1/1 | 25 | 1.0 | 50.0 | 7.0 | True | - | 20% | 10.0x | 23 | 60.0 | "
-            "13% | 10.0x |") in md
+    # speed-up end to end: not recorded, so from the stages: 10 / (1.0 + 1.5)
+    assert ("| m1 | DP, stored option model | 1 | 1/1 | 25 | 1.0 | 50.0 | 7.0 | True | 1.5 | 20% | 10.0x | 4.0x | 23 "
+            "| 60.0 | 13% | 10.0x |") in md
     assert "| m2 | DP, stored option model | 1 | 0/1 | not finished |" in md and "| 130 |" in md
     assert "| m4 |" not in md and "1 jobs have no results.json" in md and "3_track=m4" in md
     assert "No flat result for m3" in md
@@ -461,6 +464,39 @@ def test_baselines_match_track_seed_grid_and_flat_learner(tmp_path):
     assert float(by_job["5_qhrl"]["speed-up"]) == 10.0
 
 
+def test_the_speedup_end_to_end_counts_the_lap_controller_and_borrows_the_flat_stage(tmp_path):
+    """flat CPU s / (abstract CPU s + lap controller CPU s), from the stages where a job did not record it."""
+    m1 = STANDARD_TRACKS["m1"]
+    _job(tmp_path, "0_flat", m1, flat=(24, 12.0), seed=0)
+    _job(tmp_path, "1_dp", m1, hrl=(25, 0.5, 9.0, 2.0), seed=0, drive=1.5)  # borrows 0_flat: 12 / (0.5 + 1.5)
+    _job(tmp_path, "2_both", m1, flat=(24, 8.0), hrl=(26, 0.4, 9.0), seed=1, drive=3.6)  # its own: 8 / 4
+    _job(tmp_path, "3_old", m1, hrl=(25, 0.5, 9.0), seed=0)  # no controller time recorded: no figure
+    _job(tmp_path, "4_rec", m1, hrl=(25, 1.0, 9.0), seed=0, drive=1.0, speedup_end_to_end=7.0)  # recorded: as is
+    write_report(tmp_path, "tables")
+    by_job = {j["job"]: j for j in _csv(tmp_path / "jobs.csv")}
+    assert by_job["1_dp"]["flat from"] == "0_flat" and by_job["1_dp"]["lap controller CPU s"] == "1.5"
+    assert float(by_job["1_dp"]["speed-up end to end"]) == pytest.approx(12.0 / (0.5 + 1.5))
+    assert float(by_job["1_dp"]["speed-up"]) == pytest.approx(12.0 / 0.5)  # the speed-up is left as it was
+    assert float(by_job["2_both"]["speed-up end to end"]) == pytest.approx(8.0 / (0.4 + 3.6))
+    assert by_job["3_old"]["speed-up end to end"] == "" and by_job["3_old"]["speed-up"] != ""
+    assert float(by_job["4_rec"]["speed-up end to end"]) == 7.0
+    t2, = _csv(tmp_path / "table2_hrl.csv")
+    assert float(t2["speed-up end to end"]) == pytest.approx(5.0)  # mean of 6, 2, 7 (3_old has none)
+    assert float(t2["speed-up end to end sd"]) == pytest.approx(7 ** 0.5, abs=1e-3)
+    learners, = _csv(tmp_path / "learners.csv")
+    assert float(learners["speed-up end to end (DP, stored option model)"]) == pytest.approx(5.0)
+    assert learners["speed-up end to end (Algorithm 1)"] == ""  # not run
+    md = (tmp_path / "report_tables.md").read_text()
+    assert "| 5.0x ± 2.6 (2.0-7.0x) |" in md and "flat CPU s / (abstract-stage CPU s + lap CPU s)" in md
+    for kind, name in (("transfer", "transfer.csv"), ("peers", "peers.csv")):
+        write_report(tmp_path, kind)
+        row = next(r for r in _csv(tmp_path / name) if r.get("abstract learner", r.get("method")) in (
+            "DP, stored option model", "HRL"))
+        assert float(row["speed-up end to end"]) == pytest.approx(5.0)
+    transfer = next(r for r in _csv(tmp_path / "transfer.csv") if r["abstract learner"] != "off")
+    assert float(transfer["option model CPU s"]) == 2.0  # 1_dp's: the only job with an option model
+
+
 def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_path):
     tiles = STANDARD_TRACKS["m3"]
     _job(tmp_path / "hrl_only", "0_track=m3", tiles, hrl=(125, 2.0, 50.0))
@@ -500,7 +536,7 @@ def test_transfer_random_summary_reads_mean_p90_and_max_over_tracks(tmp_path):
             hrl_steps = None if r is None else round(100 / (1 - r))
             _job(tmp_path, f"{name}{seed}_flat", tiles, flat=(100, 60.0), seed=seed, config=config)
             _job(tmp_path, f"{name}{seed}_dp", tiles, hrl=(hrl_steps, 2.0 * (seed + 1), 9.0, 3.0), seed=seed,
-                 config=config)
+                 config=config, drive=2.0)
     md = write_report(tmp_path).read_text()  # auto: every track is a random one
     assert "transfer_random report" in md and "| random_40_B | 40 | course | DP, stored option model |" in md
     summary = {r["subset"]: r for r in _csv(tmp_path / "transfer_random_summary.csv")}
@@ -517,6 +553,9 @@ def test_transfer_random_summary_reads_mean_p90_and_max_over_tracks(tmp_path):
     long = summary[">= 40 tiles"]
     assert long["tracks"] == "3" and float(long["speed-up mean"]) == pytest.approx(22.5)  # mean(60 / 2, 60 / 4)
     assert float(long["speed-up min"]) == pytest.approx(22.5)
+    # the lap controller's 2 s with the abstract stage: mean(60 / 4, 60 / 6) on every track
+    assert float(long["speed-up end to end mean"]) == pytest.approx(12.5)
+    assert float(long["speed-up end to end min"]) == pytest.approx(12.5)
     assert percentile([1.0, 2.0, 3.0, 4.0], 90) == pytest.approx(3.7) and percentile([5.0], 90) == 5.0
 
 

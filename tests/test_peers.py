@@ -158,7 +158,8 @@ def test_peers_report_writes_one_table_of_every_method(tmp_path):
     _peer_job(tmp_path, "2_method=dp,track=m1", m1, VI,
               hrl={"steps": 25, "finished": True, "cpu_s": 0.33, "wall_s": 0.4, "partition": "5x5x4",
                    "abstract": {"name": "dp", "precompute": True},
-                   "library": {"cpu_s": 248.0, "loaded": True}, "option_model": {"cpu_s": 20.0}})
+                   "library": {"cpu_s": 248.0, "loaded": True}, "option_model": {"cpu_s": 20.0},
+                   "drive_cpu_s": 0.44})
     runs = [{"seed": s, "steps": steps, "finished": steps is not None, "cpu_s": 36.0, "env_steps": 12000,
              "predict": {"steps": 40 if s == 0 else None, "finished": s == 0}}
             for s, steps in enumerate([30, 34, None, 32, 30])]
@@ -167,17 +168,19 @@ def test_peers_report_writes_one_table_of_every_method(tmp_path):
                     "budget": {"env_steps": 12000, "cpu_s": 36.0}, "config": {"source": "zoo dqn.yml"}})
     md = write_report(tmp_path).read_text()  # auto: a peer stage -> peers
     assert "# peers report" in md and "Hyper-parameters: dqn: zoo dqn.yml." in md
-    assert "| m1 | value iteration (flat) | 24 | 1/1 | 9,000 | 7.7 | - | - | - | - | - | - |" in md
-    # regret (25 - 24) / 25 and speed-up 7.7 / 0.33 against value iteration's lap (Q-learning's did not finish)
-    assert "| m1 | HRL | 25 | 1/1 | - | 0.330 | 248 | 20.0 | 4% | 23.3x | - | - |" in md
-    assert "| m1 | Q-learning (flat) | not finished | 0/1 | 7,000,000 | 23.7 | - | - | - | - | - | - |" in md
-    assert ("| m1 | dqn | 31.5 ± 1.9 (30-34) | 4/5 | 12,000 | 36.0 | - | - | - | - | 12,000 steps, 36 s | 1/5: 40 |"
-            in md)
+    assert "| m1 | value iteration (flat) | 24 | 1/1 | 9,000 | 7.7 | - | - | - | - | - | - | - |" in md
+    # regret (25 - 24) / 25, speed-up 7.7 / 0.33 and end to end 7.7 / (0.33 + 0.44) against value iteration's lap
+    # (Q-learning's did not finish)
+    assert "| m1 | HRL | 25 | 1/1 | - | 0.330 | 248 | 20.0 | 4% | 23.3x | 10.0x | - | - |" in md
+    assert "| m1 | Q-learning (flat) | not finished | 0/1 | 7,000,000 | 23.7 | - | - | - | - | - | - | - |" in md
+    assert ("| m1 | dqn | 31.5 ± 1.9 (30-34) | 4/5 | 12,000 | 36.0 | - | - | - | - | - | 12,000 steps, 36 s "
+            "| 1/5: 40 |" in md)
     rows = _csv(tmp_path / "peers.csv")
     assert [r["method"] for r in rows] == ["value iteration (flat)", "HRL", "Q-learning (flat)", "dqn"]
     assert rows[2]["lap steps"] == "not finished" and rows[3]["laps finished"] == "4/5"
     assert rows[3]["lap steps"] == "31.5" and rows[3]["lap steps min"] == "30" and rows[3]["lap steps max"] == "34"
     assert float(rows[1]["speed-up"]) == pytest.approx(7.7 / 0.33, abs=1e-3)
+    assert float(rows[1]["speed-up end to end"]) == pytest.approx(7.7 / (0.33 + 0.44), abs=1e-3)
     jobs = {j["job"]: j for j in _csv(tmp_path / "jobs.csv")}
     assert jobs["2_method=dp,track=m1"]["flat from"] == "1_method=flat,track=m1"
     assert jobs["3_method=dqn,track=m1"]["method"] == "dqn" and jobs["3_method=dqn,track=m1"]["flat from"] == ""

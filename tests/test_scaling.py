@@ -77,6 +77,8 @@ def test_scaling_report_per_size_and_kind_with_slopes_and_figure(tmp_path):
     assert float(r100["flat peak MiB"]) == pytest.approx(4000.0) and float(r100["option model CPU s"]) == 14.0
     assert float(r100["regret"]) == pytest.approx(4 / 104, abs=1e-4)
     assert float(r100["speed-up"]) == pytest.approx(50.0, rel=1e-3)  # 0.5 n / (0.1 sqrt(n)) at n = 100, each seed
+    # end to end: 0.5 n / (0.1 sqrt(n) + 0.02 n) = 50 / 3 at n = 100, each seed
+    assert float(r100["speed-up end to end"]) == pytest.approx(50.0 / 3.0, rel=1e-3)
     assert rows[("400", "course")]["flat CPU s"] == "not run" and rows[("400", "course")]["speed-up"] == ""
     assert "| 400 | course | 1,2 | not run |" in md
     slopes = {r["quantity"]: r for r in _csv(tmp_path / "scaling_fits.csv")}
@@ -102,3 +104,4 @@ def test_results_without_peak_memory_still_report(tmp_path):
     row = {r["tiles"]: r for r in _csv(tmp_path / "scaling.csv")}["50"]
     assert row["flat peak MiB"] == "" and row["option model CPU s"] == "" and "| 50 | course | 1 | 50.0 |" in md
     assert float(row["speed-up"]) == 100.0
+    assert float(row["speed-up end to end"]) == pytest.approx(50.0 / 1.5, rel=1e-3)  # the controller's 1 s counted

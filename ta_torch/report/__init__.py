@@ -24,7 +24,9 @@ experiments run the flat baseline once per track and seed, in a job of its own),
 ``--baseline`` (a results.json, or a directory searched for them, e.g. the paper-tables sweep). A flat learner without
 a seed (value iteration) may lend its result to every seed. Speed-up is the flat stage's CPU s over the abstract
 stage's (SPEC section 6); every table that shows one abstract learner's speed-up shows every learner's the sweep ran,
-each labelled, and names those it did not run.
+each labelled, and names those it did not run. Beside it, the speed-up end to end divides the flat stage's CPU s by
+the abstract stage's and the lap controller's together (``hrl.drive_cpu_s``: the greedy lap with its look-ahead); a
+results.json that did not record it gets it from its stages and the flat result it uses.
 
 A sweep writes its report when it ends through the Hydra callback ``callbacks.SweepReport``.
 

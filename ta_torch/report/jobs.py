@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from ta_torch.evaluate import regret, speedup
+from ta_torch.evaluate import regret, speedup, speedup_end_to_end
 from ta_torch.random_tracks import closes
 from ta_torch.track import STANDARD_TRACKS
 
@@ -175,6 +175,13 @@ class Baselines:
             return job.results["speedup"]
         return speedup(job.stage("hrl"), self.for_job(job))
 
+    def speedup_end_to_end(self, job: Job) -> float | None:
+        """Flat CPU s / (abstract stage + lap controller CPU s): the job's own figure, else (a results.json written
+        before it was recorded) from its HRL stage and the flat result it uses, its own or a borrowed one."""
+        if job.results.get("speedup_end_to_end") is not None:
+            return job.results["speedup_end_to_end"]
+        return speedup_end_to_end(job.stage("hrl"), self.for_job(job))
+
 
 def baseline_jobs(paths: list[Path | str]) -> list[Job]:
     jobs = []
@@ -188,6 +195,11 @@ def baseline_jobs(paths: list[Path | str]) -> list[Job]:
 
 def library_of(hrl: dict | None) -> dict:
     return (hrl or {}).get("library") or {}
+
+
+def controller_cpu(hrl: dict | None) -> float | None:
+    """CPU seconds of the HRL stage's lap controller (its look-ahead included)."""
+    return (hrl or {}).get("drive_cpu_s")
 
 
 def model_cpu(hrl: dict | None) -> float | None:
@@ -221,7 +233,8 @@ class Row:
     flat: dict | None  # its own flat stage, or the one it borrows
     flat_from: str  # "own", the lending job's directory, or "" (none)
     regret: float | None
-    speedup: float | None
+    speedup: float | None  # flat CPU s / abstract stage CPU s
+    speedup_end_to_end: float | None = None  # flat CPU s / (abstract stage + lap controller CPU s)
 
     @property
     def n_tiles(self) -> int:
@@ -250,7 +263,8 @@ def make_rows(jobs: list[Job], baselines: Baselines) -> list[Row]:
         rows.append(Row(job, job.track, job.method, job.seed, _partition_name(job), job.stage("hrl"),
                         source.stage("flat") if source is not None else None, flat_from,
                         baselines.regret(job) if job.stage("hrl") else None,
-                        baselines.speedup(job) if job.stage("hrl") else None))
+                        baselines.speedup(job) if job.stage("hrl") else None,
+                        baselines.speedup_end_to_end(job) if job.stage("hrl") else None))
     return rows
 
 

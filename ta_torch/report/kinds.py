@@ -18,12 +18,14 @@ from ta_torch.report.jobs import (
     PAPER_HRL,
     TRACK_NAMES,
     Row,
+    controller_cpu,
     library_of,
     method_label,
     model_cpu,
 )
 from ta_torch.report.stats import by_track_and_method, group_rows, method_order, percentile, rows_with_hrl, stat
 from ta_torch.report.tables import (
+    END_TO_END_NOTE,
     FORMATS,
     Cell,
     Table,
@@ -88,15 +90,16 @@ def hrl_table(rows: list[Row]) -> Table:
             group_stat(group, lambda r: r.hrl["cpu_s"], "seconds"),
             group_stat(group, lambda r: library_of(r.hrl).get("cpu_s"), "seconds"),
             group_stat(group, lambda r: model_cpu(r.hrl), "seconds"), plain(", ".join(loaded)),
-            group_stat(group, lambda r: r.hrl.get("drive_cpu_s"), "seconds"),
+            group_stat(group, lambda r: controller_cpu(r.hrl), "seconds"),
             group_stat(group, lambda r: r.regret, "percent"), group_stat(group, lambda r: r.speedup, "times"),
-            plain(paper[0] if paper else None), stat_cell(stat([paper[1] if paper else None]), "seconds"),
+            group_stat(group, lambda r: r.speedup_end_to_end, "times"), plain(paper[0] if paper else None), stat_cell(stat([paper[1] if paper else None]), "seconds"),
             stat_cell(stat([paper[2] if paper else None]), "percent"),
             stat_cell(stat([paper[3] if paper else None]), "times"),
         ])
     note = "Speed-up: flat CPU s / abstract-stage CPU s, per learner (SPEC section 6: learning time). The HRL lap's "
     note += ("controller runs options ahead on the track at every tile entry (controller.lookahead): its CPU time "
-             "is the lap CPU s column, not part of the speed-up. ")
+             "is the lap CPU s column, not part of the speed-up; the speed-up end to end counts it, flat CPU s / "
+             "(abstract-stage CPU s + lap CPU s). ")
     note += "The option library is learned once and reused "
     note += "by every track: its time is not in the abstract stage. "
     if any(r.method == "dp" for r in rows):
@@ -107,13 +110,13 @@ def hrl_table(rows: list[Row]) -> Table:
     return Table("Table 2: HRL (termination approximation)",
                  ["track", "abstract learner", "runs", "finished", "steps", "CPU s (abstract stage)", "library CPU s",
                   "option model CPU s", "library loaded", "lap CPU s (controller)", "regret", "speed-up",
-                  "paper steps", "paper CPU s", "paper regret", "paper speed-up"],
+                  "speed-up end to end", "paper steps", "paper CPU s", "paper regret", "paper speed-up"],
                  out, "table2_hrl.csv", note)
 
 
 def learners_table(rows: list[Row]) -> Table:
-    """Per track, the regret and speed-up of every abstract learner side by side (``not run`` where a learner did
-    not run on the track), and the flat CPU time they are measured against."""
+    """Per track, the regret, speed-up and speed-up end to end of every abstract learner side by side (``not run``
+    where a learner did not run on the track), and the flat CPU time they are measured against."""
     hrl = rows_with_hrl(rows)
     methods = [m for m in HRL_METHODS] + sorted({r.method for r in hrl} - set(HRL_METHODS))
     out = []
@@ -123,14 +126,16 @@ def learners_table(rows: list[Row]) -> Table:
         cells = [plain(track[0]), stat_cell(flat_cpu, "seconds")]
         for m in methods:
             g = by_method.get((m,))
-            cells += ([group_stat(g, lambda r: r.regret, "percent"), group_stat(g, lambda r: r.speedup, "times")]
-                      if g else [Cell(NOT_RUN, ("", "", "", "")), Cell(NOT_RUN, ("", "", "", ""))])
+            cells += ([group_stat(g, lambda r: r.regret, "percent"), group_stat(g, lambda r: r.speedup, "times"),
+                       group_stat(g, lambda r: r.speedup_end_to_end, "times")]
+                      if g else [Cell(NOT_RUN, ("", "", "", "")) for _ in range(3)])
         out.append(cells)
     headers = ["track", "flat CPU s"]
     for m in methods:
-        headers += [f"regret ({method_label(m)})", f"speed-up ({method_label(m)})"]
+        headers += [f"regret ({method_label(m)})", f"speed-up ({method_label(m)})",
+                    f"speed-up end to end ({method_label(m)})"]
     note = ("Speed-up of each abstract learner over the same flat baseline (flat CPU s / abstract-stage CPU s). "
-            + missing_methods_note(rows))
+            + END_TO_END_NOTE + missing_methods_note(rows))
     return Table("Abstract learners side by side", headers, out, "learners.csv", note)
 
 
@@ -215,8 +220,10 @@ def _transfer_rows(rows: list[Row], extra: Callable[[Row], list[Cell]] = lambda 
             plain(method_label(method) if method != "flat" else OFF), runs_cell(group),
             finished_cell(hrls) if group[0].hrl else Cell(OFF, (OFF,)),
             steps_cell(hrls), group_stat(group, lambda r: r.hrl["cpu_s"] if r.hrl else None, "seconds"),
+            group_stat(group, lambda r: model_cpu(r.hrl), "seconds"),
             steps_cell(flats), stat_cell(stat([f["cpu_s"] if f else None for f in flats]), "seconds"),
-            group_stat(group, lambda r: r.speedup, "times"), group_stat(group, lambda r: r.regret, "percent"),
+            group_stat(group, lambda r: r.speedup, "times"), group_stat(group, lambda r: r.speedup_end_to_end, "times"),
+            group_stat(group, lambda r: r.regret, "percent"),
             plain(", ".join(loaded) or None), plain(", ".join(built) or NONE),
         ])
     return out
@@ -230,9 +237,10 @@ def transfer_report(rows: list[Row]) -> list[Table]:
         note = f"The jobs used {len(libraries)} option libraries: " + ", ".join(f"`{p}`" for p in libraries)
     table = Table("Transfer: one option library, many tracks",
                   ["track", "tiles", "abstract learner", "runs", "finished", "HRL steps", "abstract CPU s",
-                   "flat steps", "flat CPU s", "speed-up", "regret", "library loaded", "model contexts built"],
+                   "option model CPU s", "flat steps", "flat CPU s", "speed-up", "speed-up end to end", "regret",
+                   "library loaded", "model contexts built"],
                   _transfer_rows(rows), "transfer.csv",
-                  note + " " + missing_methods_note(rows) + " " + borrowed_note(rows))
+                  note + " " + END_TO_END_NOTE + missing_methods_note(rows) + " " + borrowed_note(rows))
     return [table, learners_table(rows)]
 
 
@@ -246,6 +254,7 @@ def random_track_rows(rows: list[Row]) -> dict[tuple[str, str], dict]:
             "finished": all(r.hrl_steps is not None for r in group),
             "regret": stat([r.regret for r in group]), "abstract_cpu_s": stat([r.hrl["cpu_s"] for r in group]),
             "speedup": stat([r.speedup for r in group]),
+            "speedup_end_to_end": stat([r.speedup_end_to_end for r in group]),
         }
     return out
 
@@ -261,9 +270,10 @@ def _summary_cells(values: list[float], kind: str, with_min: bool = False) -> li
 def transfer_random_report(rows: list[Row]) -> list[Table]:
     per_track = Table("Random tracks, per track and abstract learner",
                       ["track", "tiles", "kind", "abstract learner", "runs", "finished", "HRL steps", "abstract CPU s",
-                       "flat steps", "flat CPU s", "speed-up", "regret", "library loaded", "model contexts built"],
+                       "option model CPU s", "flat steps", "flat CPU s", "speed-up", "speed-up end to end", "regret",
+                       "library loaded", "model contexts built"],
                       _transfer_rows(rows, lambda r: [plain("lap" if r.closed else "course")]),
-                      "transfer_random.csv", missing_methods_note(rows) + " " + borrowed_note(rows))
+                      "transfer_random.csv", END_TO_END_NOTE + missing_methods_note(rows) + " " + borrowed_note(rows))
     tracks = random_track_rows(rows)
     summary = []
     for method in [m for m in HRL_METHODS if any(k[1] == m for k in tracks)] + sorted(
@@ -281,14 +291,17 @@ def transfer_random_report(rows: list[Row]) -> list[Table]:
                                 "seconds"),
                 *_summary_cells([t["speedup"].mean for t in chosen if t["speedup"].mean is not None], "times",
                                 with_min=True),
+                *_summary_cells([t["speedup_end_to_end"].mean for t in chosen
+                                 if t["speedup_end_to_end"].mean is not None], "times", with_min=True),
             ])
     note = ("Each track counts once: its value is the mean over its seeds (regret over the seeds whose laps finished); "
-            "then the mean, the 90th percentile (linear interpolation) and the max over tracks, and for the speed-up "
-            "also the min. `tracks finished`: tracks on which every seed's HRL lap finished. "
+            "then the mean, the 90th percentile (linear interpolation) and the max over tracks, and for the speed-ups "
+            "also the min. `tracks finished`: tracks on which every seed's HRL lap finished. " + END_TO_END_NOTE
             + missing_methods_note(rows))
     headers = ["abstract learner", "subset", "tracks", "tracks finished", "regret mean", "regret p90", "regret max",
                "abstract CPU s mean", "abstract CPU s p90", "abstract CPU s max",
-               "speed-up mean", "speed-up p90", "speed-up max", "speed-up min"]
+               "speed-up mean", "speed-up p90", "speed-up max", "speed-up min", "speed-up end to end mean",
+               "speed-up end to end p90", "speed-up end to end max", "speed-up end to end min"]
     return [per_track, Table("Summary over tracks", headers, summary, "transfer_random_summary.csv", note)]
 
 
@@ -314,15 +327,17 @@ def paper_method_report(rows: list[Row]) -> list[Table]:
             verdict(reg.mean is not None and reg.mean <= paper[2] and len(reg.values) == len(group), meets_regret),
             stat_cell(spd, "times"), stat_cell(stat([paper[3]]), "times"),
             verdict(spd.mean is not None and spd.mean >= paper[3], meets_speedup),
+            group_stat(group, lambda r: r.speedup_end_to_end, "times"),
         ])
     learners = sorted({r.job.flat_learner for r in rows_with_hrl(rows)})
     note = ("Algorithm 1's HRL lap against the flat baseline of the same track and seed, measured as the paper did: "
             "speed-up = flat CPU s / Algorithm 1's abstract-stage CPU s (the option library learned once before the "
             "jobs). A verdict reads the mean over runs (for regret, only when every run finished), and counts the "
-            "runs that meet the paper's number on their own.")
+            "runs that meet the paper's number on their own. The paper's speed-up leaves out the lap's controller; "
+            + END_TO_END_NOTE)
     if learners != ["Q-learning"]:
         note += f" The flat learner here is {', '.join(learners) or 'unknown'}, not the paper's Q-learning."
     headers = ["track", "flat learner", "runs", "finished", "regret", "paper regret", "regret at most the paper's",
-               "speed-up", "paper speed-up", "speed-up at least the paper's"]
+               "speed-up", "paper speed-up", "speed-up at least the paper's", "speed-up end to end"]
     table = Table("The paper's method against the paper", headers, out, "paper_method.csv", note)
     return [flat_table(rows), hrl_table(rows), table]

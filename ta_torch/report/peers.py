@@ -6,7 +6,16 @@ from dataclasses import dataclass
 
 from ta_torch.report.jobs import NONE, Row, finished_steps, library_of, method_label, model_cpu
 from ta_torch.report.stats import stat
-from ta_torch.report.tables import Cell, Table, borrowed_note, finished_cell, plain, stat_cell, steps_cell
+from ta_torch.report.tables import (
+    END_TO_END_NOTE,
+    Cell,
+    Table,
+    borrowed_note,
+    finished_cell,
+    plain,
+    stat_cell,
+    steps_cell,
+)
 from ta_torch.track import STANDARD_TRACKS
 
 PEER_ROWS = ("value iteration (flat)", "HRL", "Q-learning (flat)", "dqn", "ppo")  # the peers table's row order
@@ -88,7 +97,7 @@ def peers_report(rows: list[Row]) -> list[Table]:
     """The peers table (issue 13): lap steps (or not finished), laps finished, environment steps and CPU seconds per
     track and method (DQN, PPO, flat Q-learning, flat value iteration and the HRL stage, its option library's and
     option model's CPU time in columns of their own), the deep agents' budgets and SB3's plain ``predict`` laps, and
-    the HRL stage's regret and speed-up over the flat baseline of its own flat learner (``Baselines``)."""
+    the HRL stage's regret, speed-up and speed-up end to end over the flat baseline of its own flat learner (``Baselines``)."""
     table_rows, sources = [], {}
     for g in peers_groups(rows):
         hrl_rows = g.rows if g.stage == "hrl" else []
@@ -103,6 +112,7 @@ def peers_report(rows: list[Row]) -> list[Table]:
             stat_cell(stat([model_cpu(r.hrl) for r in hrl_rows]), "seconds"),
             stat_cell(stat([r.regret for r in hrl_rows]), "percent"),
             stat_cell(stat([r.speedup for r in hrl_rows]), "times"),
+            stat_cell(stat([r.speedup_end_to_end for r in hrl_rows]), "times"),
             _budget_cell(peers), _predict_cell(g.runs if peers else []),
         ])
     note = ("Lap steps: the greedy lap from the SPEC start state (over the laps that finished). CPU s: process CPU of "
@@ -111,7 +121,7 @@ def peers_report(rows: list[Row]) -> list[Table]:
             "deep agents' steps per seed); value iteration's are the simulated node-action pairs (9 x nodes, once "
             "each); HRL's library and model are learned from the simulator as a model, not counted. Regret and "
             "speed-up: the HRL lap against the flat baseline of the same track, seed and flat learner (the library's "
-            "learner). The deep agents' laps follow the rule of every greedy policy here (a stopped car may not stay "
+            "learner). " + END_TO_END_NOTE + "The deep agents' laps follow the rule of every greedy policy here (a stopped car may not stay "
             "stopped, nor speed up straight into a wall); the last column is SB3's plain predict(deterministic=True) "
             "from the same start.")
     if sources:
@@ -119,5 +129,5 @@ def peers_report(rows: list[Row]) -> list[Table]:
     note += " " + borrowed_note(rows)
     return [Table("Peers: deep RL beside flat and hierarchical learning",
                   ["track", "method", "lap steps", "laps finished", "env steps", "CPU s", "library CPU s",
-                   "option model CPU s", "regret", "speed-up", "budget (per seed)", "SB3 predict laps finished"],
+                   "option model CPU s", "regret", "speed-up", "speed-up end to end", "budget (per seed)", "SB3 predict laps finished"],
                   table_rows, "peers.csv", note)]

@@ -1,5 +1,5 @@
 """The scaling report kind (``conf/experiment/scaling.yaml``): per track size and kind (lap, course) the CPU time and
-peak memory of each stage, regret and speed-up, and the least-squares slope of each quantity against the number of
+peak memory of each stage, regret, speed-up and speed-up end to end, and the least-squares slope of each quantity against the number of
 tiles on log-log axes (``loglog_fit``; ``scaling_series`` feeds ``plots.scaling_figure``)."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-from ta_torch.report.jobs import NOT_RUN, Row, model_cpu
+from ta_torch.report.jobs import NOT_RUN, Row, controller_cpu, model_cpu
 from ta_torch.report.stats import group_rows, rows_with_hrl, stat
-from ta_torch.report.tables import Cell, Table, borrowed_note, compact, plain, stat_cell
+from ta_torch.report.tables import END_TO_END_NOTE, Cell, Table, borrowed_note, compact, plain, stat_cell
 
 
 class Fit(NamedTuple):
@@ -58,7 +58,7 @@ def _get(stage: str, key: str) -> Callable[[Row], float | None]:
 METRICS = (
     Metric("flat CPU s", "cpu", "flat", _get("flat", "cpu_s")),
     Metric("abstract CPU s", "cpu", "hrl", _get("hrl", "cpu_s")),
-    Metric("lap controller CPU s", "cpu", "hrl", _get("hrl", "drive_cpu_s")),
+    Metric("lap controller CPU s", "cpu", "hrl", lambda r: controller_cpu(r.hrl)),
     Metric("option model CPU s", "cpu", "hrl", lambda r: model_cpu(r.hrl)),
     Metric("flat peak MiB", "memory", "flat", _get("flat", "peak_rss_mib")),
     Metric("HRL peak MiB", "memory", "hrl", _get("hrl", "peak_rss_mib")),
@@ -87,8 +87,8 @@ def _slope_text(fit: Fit | None) -> str:
 
 
 def scaling_report(rows: list[Row]) -> list[Table]:
-    """Per (tiles, lap or course): every metric (mean ± sd over the track seeds), regret and speed-up; then the
-    fitted log-log slopes."""
+    """Per (tiles, lap or course): every metric (mean ± sd over the track seeds), regret, speed-up and speed-up end
+    to end; then the fitted log-log slopes."""
     size_rows = []
     groups = group_rows([r for r in rows if r.flat_from == "own" or r.hrl is not None],
                         lambda r: (r.n_tiles, not r.closed))
@@ -100,15 +100,16 @@ def scaling_report(rows: list[Row]) -> list[Table]:
             kind = "seconds" if m.panel == "cpu" else "mebibytes"
             cells.append(stat_cell(stat([m.get(r) for r in mine]), kind, NOT_RUN if not mine else "-"))
         hrl = rows_with_hrl(group)
-        cells += [stat_cell(stat([r.regret for r in hrl]), "percent"), stat_cell(stat([r.speedup for r in hrl]), "times")]
+        cells += [stat_cell(stat([r.regret for r in hrl]), "percent"), stat_cell(stat([r.speedup for r in hrl]), "times"),
+                  stat_cell(stat([r.speedup_end_to_end for r in hrl]), "times")]
         size_rows.append(cells)
-    headers = ["tiles", "kind", "track seeds", *(m.label for m in METRICS), "regret", "speed-up"]
+    headers = ["tiles", "kind", "track seeds", *(m.label for m in METRICS), "regret", "speed-up", "speed-up end to end"]
     note = ("Per track size and kind, the mean ± sd (min-max) over the track seeds. CPU s: the process's CPU time of "
             "the stage (flat: value iteration on the whole track; abstract: the DP on the stored option model; lap "
             "controller: the greedy HRL lap with its look-ahead; option model: reading, or building, the outcome "
             "tables of the track's tile contexts). Peak MiB: the peak resident memory of the process during the "
             "stage (flat: learning and the lap; HRL: library, option model, DP and lap), process baseline included. "
-            "Speed-up: flat CPU s / abstract CPU s. `not run`: no job of that size ran the stage. "
+            "Speed-up: flat CPU s / abstract CPU s. " + END_TO_END_NOTE + "`not run`: no job of that size ran the stage. "
             + borrowed_note(rows))
     fits = []
     for s in scaling_series(rows):

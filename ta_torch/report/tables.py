@@ -14,6 +14,7 @@ from ta_torch.report.jobs import (
     NOT_FINISHED,
     OFF,
     Row,
+    controller_cpu,
     finished_steps,
     library_of,
     method_label,
@@ -132,6 +133,10 @@ class Table:
 
 # ---- what every table's notes and runs column say ----
 
+END_TO_END_NOTE = ("Speed-up end to end: flat CPU s / (abstract-stage CPU s + lap controller CPU s), the controller's "
+                   "look-ahead (options run ahead on the track at every tile entry) counted with the stage it serves. ")
+
+
 def missing_methods_note(rows: list[Row]) -> str:
     """Which of the other learners a sweep that shows the DP's speed-up on its stored option model did not run."""
     ran = {r.method for r in rows}
@@ -147,7 +152,7 @@ def borrowed_note(rows: list[Row]) -> str:
     missing = sorted({r.track for r in rows_with_hrl(rows) if r.flat is None})
     parts = []
     if borrowed:
-        parts.append(f"Regret and speed-up of {_names(borrowed)} use the flat result of another job of the same "
+        parts.append(f"Regret and speed-ups of {_names(borrowed)} use the flat result of another job of the same "
                      "track and seed (or --baseline).")
     if missing:
         parts.append(f"No flat result for {_names(missing)}: run method=flat in the sweep, or pass --baseline.")
@@ -183,9 +188,10 @@ def jobs_table(rows: list[Row]) -> Table:
         out.append([plain(r.job.path.name), plain(r.track), plain(r.n_tiles), plain(r.closed), plain(r.method),
                     plain(r.seed), plain(r.job.flat_learner), plain(r.partition),
                     plain(hrl.get("steps") if r.hrl else OFF), plain(hrl.get("finished")), plain(hrl.get("cpu_s")),
-                    plain(library_of(r.hrl).get("cpu_s")), plain(model_cpu(r.hrl)),
+                    plain(library_of(r.hrl).get("cpu_s")), plain(model_cpu(r.hrl)), plain(controller_cpu(r.hrl)),
                     plain(flat.get("steps") if r.flat else OFF), plain(flat.get("finished")), plain(flat.get("cpu_s")),
-                    plain(r.flat_from or None), plain(r.regret), plain(r.speedup)])
+                    plain(r.flat_from or None), plain(r.regret), plain(r.speedup), plain(r.speedup_end_to_end)])
     return Table("Jobs", ["job", "track", "tiles", "closed", "method", "seed", "flat learner", "partition", "HRL steps",
-                          "HRL finished", "abstract CPU s", "library CPU s", "option model CPU s", "flat steps",
-                          "flat finished", "flat CPU s", "flat from", "regret", "speed-up"], out, "jobs.csv")
+                          "HRL finished", "abstract CPU s", "library CPU s", "option model CPU s",
+                          "lap controller CPU s", "flat steps", "flat finished", "flat CPU s", "flat from", "regret",
+                          "speed-up", "speed-up end to end"], out, "jobs.csv")
