@@ -24,6 +24,10 @@ Measures, in one run and on one machine:
    (5x5x4) and the flat baseline on ``track`` (m4), with the sweeps of ``value_iteration``'s defaults (Gauss-Seidel
    within positions) against those of format 2 (chunks of 16,384 nodes, synchronous within
    one), and the largest difference of their values.
+9. the HRL lap's controller (section ``controller``): CPU seconds per tile entry (one car's decision, the way
+   ``HRLController`` decides in a greedy lap) at each ``controller.lookahead`` 0, 1, 2, 3 on m4, over the same entry
+   states, and each as a ratio against lookahead 0 in the same run; with the library of section 4 and random
+   completion values (a real library, ``--library``, gives real option runs).
 
 Every rate is the best of a few repetitions, each lasting about ``--target-s`` seconds. Prints Markdown tables
 and writes JSON (``--out``, default ``bench.json``). ``--only`` runs some sections (default: all of them).
@@ -37,6 +41,7 @@ import math
 import platform
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +50,7 @@ import torch.nn.functional as F
 
 import ta_torch.fused
 import ta_torch.reference
-from ta_torch.abstract import AbstractQLearning
+from ta_torch.abstract import AbstractDP, AbstractQLearning
 from ta_torch.bench_tables import markdown
 from ta_torch.domain import GridSpacing, OptionDomain, TrackDomain, live_nodes
 from ta_torch.executor import OptionExecutor
@@ -58,6 +63,7 @@ from ta_torch.option_learning import random_library
 from ta_torch.option_tables import SuccessorPolicy, Table
 from ta_torch.options import OptionLibrary, OptionSet
 from ta_torch.partition import Partition, PseudoReward
+from ta_torch.policy import AbstractPolicy, ControllerSettings, HRLController
 from ta_torch.sim import HEADING_STEP, N_ACTIONS, N_HEADINGS, N_SPEEDS, SPEED_STEP, TrackSim
 from ta_torch.threads import single_threaded_ops
 from ta_torch.track import STANDARD_TRACKS, Track, standard_track
@@ -66,11 +72,17 @@ SIZES = (1, 1024, 65536, 262144)
 QUICK_SIZES = (1, 1024, 16384)
 RATIO_N = 65536
 ENVS_N = 1024
-SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning", "options", "vi")
+SECTIONS = ("sim", "scalar", "interpolation", "algorithm1", "envs", "qlearning", "options", "vi", "controller")
+LOOKAHEADS = (0, 1, 2, 3)  # the controller section's look-aheads (controller.lookahead), 0 first: the ratios' base
+ENTRY_ALONG = 0.2  # the controller section's cars: in the first fifth of their tile, as just after a tile entry
 
 
-def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_cars(track: Track, n: int, gen: torch.Generator, along: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
     """``n`` cars spread uniformly over the tiles of ``track``, heading roughly along it, on the lattices.
+
+    Args:
+        along: the fraction of each tile's length, from its entry edge, the cars are spread over (1: the whole tile;
+            a small one puts them just inside their tile, as at a tile entry).
 
     Returns:
         ``(state (n, 4) float64, tile (n,) long)``.
@@ -78,7 +90,7 @@ def sample_cars(track: Track, n: int, gen: torch.Generator) -> tuple[torch.Tenso
     tile = torch.randint(0, track.n_tiles, (n,), generator=gen)
     t = track.tile_table().gather(tile)
     ox, oy, c, s, mirror, is_turn = t.ox, t.oy, t.cos, t.sin, t.mirror, t.is_turn
-    u = torch.rand(n, generator=gen, dtype=torch.float64)
+    u = torch.rand(n, generator=gen, dtype=torch.float64) * along
     w = torch.rand(n, generator=gen, dtype=torch.float64)
     theta, radius = u * (math.pi / 2), 1.0 + w  # a turn in polar form around its centre (0, 1.5)
     turn = is_turn > 0.5
@@ -344,6 +356,56 @@ def bench_options(n: int, goals: int, gen: torch.Generator, target_s: float, rep
     return out
 
 
+def bench_controller(decisions: int, gen: torch.Generator, repeats: int, library_path: Path | None = None,
+                     partition: tuple[int, int, int] = (5, 5, 4), track_name: str = "m4",
+                     lookaheads: Sequence[int] = LOOKAHEADS) -> dict[str, Any]:
+    """The HRL lap's controller (``HRLController``) deciding at tile entries of ``track_name``, one car at a time as in
+    a greedy lap, at each look-ahead of ``lookaheads``: process CPU seconds per decision (the best of ``repeats``
+    passes over the same ``decisions`` entry states, the look-aheads taking turns within a pass), and each as a
+    ratio against the first look-ahead's.
+
+    The options are those of the library file ``library_path`` or, by default, a random library of the default grid
+    and ``partition`` (``random_library``: options that wander); the completion values are random, falling along the
+    track. Every other controller setting is ``ControllerSettings``' default, the option step limit and failure cost
+    the DP's. A decision is one ``act`` of a controller just reset at the car's state: the choice, with its
+    look-ahead, and one step of the chosen option."""
+    track = standard_track(track_name)
+    if library_path is None:
+        library = random_library(GridSpacing(), Partition(*partition), gen)
+        source = "random " + "x".join(map(str, partition))
+    else:
+        library, source = load_library_file(library_path), str(library_path)
+    ta_torch.fused.warm_up()
+    executor = OptionExecutor(library, TrackFrames(track))
+    n_tiles, n_cells = track.n_tiles, library.partition.n_cells
+    to_go = (n_tiles - 1 - torch.arange(n_tiles, dtype=torch.float32))[:, None, None]  # tiles after k
+    completion = (to_go + torch.rand(n_tiles, n_cells, n_cells, generator=gen)) * 20.0  # about 20 steps a tile
+    policy, dp = AbstractPolicy(completion, executor), AbstractDP()
+    controllers = {depth: HRLController(policy, dp.option_step_limit, replace(ControllerSettings(), lookahead=depth),
+                                        dp.failure_cost) for depth in lookaheads}
+    state, tile = sample_cars(track, decisions, gen, along=ENTRY_ALONG)
+    cars = [(state[d:d + 1], tile[d:d + 1]) for d in range(decisions)]
+
+    def decide(ctl: HRLController, car: tuple[torch.Tensor, torch.Tensor]) -> None:
+        ctl.reset(*car)
+        ctl.act(*car)
+
+    for ctl in controllers.values():  # first calls (lazy tables, allocations) before timing
+        decide(ctl, cars[0])
+    best = dict.fromkeys(lookaheads, math.inf)
+    for _ in range(repeats):
+        for depth, ctl in controllers.items():
+            start = time.process_time()
+            for car in cars:
+                decide(ctl, car)
+            best[depth] = min(best[depth], (time.process_time() - start) / decisions)
+    base = best[lookaheads[0]]
+    rows = [{"lookahead": depth, "cpu_s_per_decision": best[depth],
+             "ratio": best[depth] / base if base > 0 else None} for depth in lookaheads]
+    return {"track": track_name, "library": source, "decisions": decisions, "repeats": repeats,
+            "threads": torch.get_num_threads(), "compiled": ta_torch.fused.available(), "results": rows}
+
+
 def ratios(sim: dict[str, Any], scalar: dict[str, Any]) -> dict[str, Any]:
     """Batched / scalar car-steps per second at N = 65,536 (or the largest N measured when it was not)."""
     rows = {row["n"]: row for row in sim["results"]}
@@ -383,7 +445,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument("--a1-cars", type=int, default=None, help="Algorithm 1's cars (default 8192)")
     parser.add_argument("--a1-steps", type=int, default=None, help="Algorithm 1's explore steps (default 200)")
     parser.add_argument("--library", type=Path, default=None,
-                        help="an option library file for Algorithm 1 (default: a random 5x5x4 library)")
+                        help="an option library file for Algorithm 1 and the controller rows (default: a random 5x5x4 "
+                             "library)")
+    parser.add_argument("--decisions", type=int, default=None,
+                        help="tile entries the controller rows decide at, per look-ahead (default 16)")
     return parser.parse_args(argv)
 
 
@@ -392,6 +457,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     unknown = [name for name in args.only if name not in SECTIONS]
     if unknown:
         raise SystemExit(f"python -m ta_torch.bench: --only: unknown section {unknown[0]!r}; use {','.join(SECTIONS)}")
+    if args.decisions is not None and args.decisions < 1:
+        raise SystemExit(f"python -m ta_torch.bench: --decisions must be 1 or more tile entries; got {args.decisions}")
     if not args.algorithm1:  # --no-algorithm1: every section asked for but Algorithm 1's
         args.only = [name for name in args.only if name != "algorithm1"]
     if args.threads:
@@ -430,6 +497,10 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                                            target_s, repeats)
     if "vi" in args.only:
         results["vi"] = bench_vi((3, 3, 2) if args.quick else (5, 5, 4), "m1" if args.quick else "m4")
+    if "controller" in args.only:
+        results["controller"] = bench_controller(args.decisions or (4 if args.quick else 16), gen,
+                                                 1 if args.quick else 3, args.library,
+                                                 (2, 2, 1) if args.quick else (5, 5, 4))
     print(markdown(results))
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     return results

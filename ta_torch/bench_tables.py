@@ -81,6 +81,16 @@ def markdown(results: dict[str, Any]) -> str:
                          f"| {row['format2_cpu_s']:.1f} ({row['format2_sweeps']}) | {_fmt(row['ratio'], 'x')} "
                          f"| {row['max_abs_diff']:.2g} |")
         parts.append("\n".join(lines))
+    ctl = results.get("controller")
+    if ctl is not None:
+        compiled = ", compiled path (numba)" if ctl["compiled"] else ""
+        lines = [(f"| HRL lap controller on {ctl['track']}, {ctl['library']} library, {ctl['threads']} thread(s)"
+                  f"{compiled}: {ctl['decisions']} tile entries | CPU ms per decision | / lookahead 0 |"),
+                 "|---|---:|---:|"]
+        for row in ctl["results"]:
+            lines.append(f"| controller.lookahead={row['lookahead']} | {_fmt(1e3 * row['cpu_s_per_decision'])} "
+                         f"| {_fmt(row['ratio'], 'x')} |")
+        parts.append("\n".join(lines))
     if results.get("sim", {}).get("compile_s") is not None:
         parts.append(f"torch.compile time (all shapes, before timing): {results['sim']['compile_s']:.1f} s")
     return "\n\n".join(parts)

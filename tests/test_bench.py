@@ -28,12 +28,12 @@ def test_bench_quick_smoke(tmp_path, capsys):
     out = tmp_path / "bench.json"
     argv = ["--quick", "--no-compile", "--sizes", "1,64", "--scalar-steps", "50", "--queries", "128",
             "--target-s", "0.001", "--envs", "16", "--a1-cars", "32", "--a1-steps", "4", "--option-cars", "256",
-            "--option-goals", "2", "--out", str(out),
+            "--option-goals", "2", "--decisions", "2", "--out", str(out),
             "--only", ",".join(name for name in bench.SECTIONS if name != "vi")]  # vi: its own test, on a coarse grid
     results = bench.main(argv)
     assert json.loads(out.read_text()) == json.loads(json.dumps(results))
     assert set(results) == {"meta", "sim", "scalar", "ratio", "interpolation", "algorithm1", "envs", "qlearning",
-                            "options"}
+                            "options", "controller"}
     assert results["meta"]["compile"] is False and results["meta"]["quick"] is True
     sim = results["sim"]
     assert sim["track"] == "m4" and sim["compile_s"] is None
@@ -63,7 +63,15 @@ def test_bench_quick_smoke(tmp_path, capsys):
     opts = results["options"]
     assert opts["n"] == 256 and opts["goals"] == 2 and opts["same_actions"] is True  # one policy, two forms
     assert opts["successor_car_steps_per_s"] > 0 and opts["action_costs_car_steps_per_s"] > 0
+    ctl = results["controller"]  # the lap controller per tile entry at each look-ahead, as ratios within the run
+    assert ctl["track"] == "m4" and ctl["library"] == "random 2x2x1" and ctl["decisions"] == 2
+    assert [row["lookahead"] for row in ctl["results"]] == [0, 1, 2, 3]
+    base = ctl["results"][0]["cpu_s_per_decision"]
+    for row in ctl["results"]:
+        assert row["cpu_s_per_decision"] >= 0
+        assert row["ratio"] == (row["cpu_s_per_decision"] / base if base > 0 else None)
     table = capsys.readouterr().out
+    assert "| HRL lap controller on m4, random 2x2x1 library," in table and "| controller.lookahead=3 |" in table
     assert "| bootstrap=nodes, starts=nodes | 4 |" in table
     assert "| TrackSim.step on m4, car-steps/s |" in table and "grid_sample" in table
     assert "| gymnasium.vector.SyncVectorEnv (make_vec, sync) |" in table
@@ -80,6 +88,8 @@ def test_bench_only_runs_the_sections_asked_for(tmp_path, capsys):
     assert "TrackSim" not in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown section 'gpu'"):
         bench.main(["--only", "gpu", "--out", str(tmp_path / "c.json")])
+    with pytest.raises(SystemExit, match="--decisions must be 1 or more tile entries; got 0"):
+        bench.main(["--only", "controller", "--decisions", "0", "--out", str(tmp_path / "c.json")])
     quick = ["--quick", "--no-compile", "--sizes", "8", "--target-s", "0.001", "--envs", "8", "--a1-cars", "16",
              "--a1-steps", "2"]
     results = bench.main([*quick, "--only", "sim,envs,algorithm1", "--out", str(tmp_path / "d.json")])
@@ -89,9 +99,15 @@ def test_bench_only_runs_the_sections_asked_for(tmp_path, capsys):
     assert set(results) == {"meta", "sim"} and results["meta"]["sections"] == ["sim"]
 
 
-def test_sample_cars_are_inside_their_tiles():
+@pytest.mark.parametrize("along", [1.0, 0.2])
+def test_sample_cars_are_inside_their_tiles(along):
     tiles = "SLLRLSRRLRLLRSRL"
-    state, tile = bench.sample_cars(make_track(tiles), 500, torch.Generator().manual_seed(0))
+    state, tile = bench.sample_cars(make_track(tiles), 500, torch.Generator().manual_seed(0), along=along)
     ref = RefTrack(tiles)
+    furthest = 0.0
     for (x, y, _, _), k in zip(state.tolist(), tile.tolist()):
-        assert inside(tiles[k], *ref.to_local(k, x, y))
+        lx, ly = ref.to_local(k, x, y)
+        assert inside(tiles[k], lx, ly)
+        if tiles[k] == "S":  # a straight runs from its entry edge at x = 0 to its exit at x = 1
+            furthest = max(furthest, lx)
+    assert along - 0.05 < furthest <= along  # the controller rows' cars: just past their tile's entry
