@@ -7,8 +7,8 @@
 #   ta-torch +experiment=scaling track.seed=1                      (20 jobs: one seed, every size)
 #   ta-torch +experiment=scaling track.n_tiles=24,50,100           (the small sizes only)
 # report_scaling.md: per size and kind (lap, course) the flat CPU s, the abstract, lap-controller and option-model CPU
-# s, the peak memory of each stage, regret and speed-up; the least-squares slopes of log(CPU s) and log(peak MiB)
-# against log(tiles); scaling.png (log-log, the slopes in the legend).
+# s, the peak memory of each stage, regret, speed-up and speed-up end to end; the least-squares slopes of log(CPU s)
+# and log(peak MiB) against log(tiles); scaling.png (log-log, the slopes in the legend).
 defaults:
   - /method: flat          # swept below
   - override /track: random

@@ -6,7 +6,8 @@
 #   ta-torch +experiment=seeds
 #   ta-torch +experiment=seeds track=m1 method=flat,dp seed=0,1      (smaller)
 # report_tables.md: per track and learner the mean, sd and min-max over seeds of the lap, regret, speed-up and CPU
-# times, and how many seeds finished; learners.png with error bars (one sd).
+# times (and the speed-up end to end, the lap controller counted), and how many seeds finished; learners.png with
+# error bars (one sd).
 defaults:
   - paper_tables
   - _self_

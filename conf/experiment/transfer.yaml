@@ -8,8 +8,8 @@
 #   ta-torch +experiment=transfer hydra/launcher=submitit_slurm '~hydra.callbacks.library'   (SLURM, see paper_tables)
 #   ta-torch +experiment=transfer method=dp                         (HRL only; baseline times from another sweep:
 #       python -m ta_torch.report <sweep dir> --kind transfer --baseline outputs/multirun/paper_tables/<stamp>)
-# report_transfer.md, transfer.csv, learners.csv, jobs.csv: per track and learner the abstract CPU s, HRL lap,
-# flat CPU s and lap, speed-up, regret, library loaded.
+# report_transfer.md, transfer.csv, learners.csv, jobs.csv: per track and learner the abstract and option model CPU
+# s, HRL lap, flat CPU s and lap, speed-up and speed-up end to end, regret, library loaded.
 defaults:
   - /method: flat          # swept below
   - override /low_level: value_iteration

@@ -6,9 +6,9 @@
 #   ta-torch +experiment=transfer_random                    (80 jobs: method=flat,dp,dp_simulated,qlearning per track)
 #   ta-torch +experiment=transfer_random method=flat,dp     (the DP only)
 #   ta-torch +experiment=transfer_random seed=0,1,2,3,4     (learning seeds: per track mean over seeds, then summary)
-# report_transfer_random.md: per track and learner the lap, regret, abstract CPU s and speed-up; per learner the
-# mean, 90th percentile and max of regret, abstract CPU s and speed-up over all tracks and over the tracks of 40
-# tiles or more; transfer_random.png.
+# report_transfer_random.md: per track and learner the lap, regret, abstract CPU s and speed-ups; per learner the
+# mean, 90th percentile and max of regret, abstract CPU s and speed-ups (also end to end) over all tracks and over the
+# tracks of 40 tiles or more; transfer_random.png.
 defaults:
   - /method: flat          # swept below
   - override /track: random
