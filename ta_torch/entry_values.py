@@ -188,8 +188,9 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
     """``W_k`` at every row of each tile's context table, by one backward pass over the tiles (see the module
     docstring). ``tables``: the option model's tables of the track's contexts (``option_model.obtain_model``).
 
-    On the compiled path (numba) a tile is one loop over its table's rows and options (``fused_kernels.entry_backup``);
-    on the torch path, per pair of contexts (a tile's and its successor's), the interpolation of ``W_{k+1}`` at every
+    On the compiled path (numba) the corners of every end state in the next table are found once per pair of contexts
+    (a tile's and its successor's; ``fused_kernels.entry_corners``), and a tile is one loop over its table's rows and
+    options (``fused_kernels.entry_backup``); on the torch path, per pair of contexts (a tile's and its successor's), the interpolation of ``W_{k+1}`` at every
     outcome that went on is one sparse ``(P, R')`` matrix (made once), and a tile one sparse matrix-vector product and
     a min over the options. The two agree up to float rounding."""
     names = [tile_context(track.tiles, k) for k in range(track.n_tiles)]
@@ -206,7 +207,7 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
         r, g = len(table.outcomes), table.n_goals
         nxt = names[k + 1] if k + 1 < track.n_tiles else ""
         if compiled:
-            ev.values[k, :r] = _backup_compiled(ev, table, nxt, k, failure_cost)
+            ev.values[k, :r] = _backup_compiled(ev, table, nxt, k, failure_cost, pairs)
             continue
         if (name, nxt) not in pairs:
             pairs[(name, nxt)] = _pair(ev, table, nxt, failure_cost)
@@ -219,19 +220,29 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
     return ev
 
 
-def _backup_compiled(ev: EntryValues, table: ContextModel, nxt: str, k: int, failure_cost: float) -> torch.Tensor:
-    """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba)."""
+def _backup_compiled(ev: EntryValues, table: ContextModel, nxt: str, k: int, failure_cost: float,
+                     corners: dict) -> torch.Tensor:
+    """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba); ``corners``: the end states' corners
+    in the next table by context pair (``fused_kernels.entry_corners``), filled on first use."""
     n = len(table.outcomes)
     cols = {c: table.outcomes.columns[c][:n].contiguous().numpy() for c in ("code", "steps", "next_key", "next_offset")}
-    if nxt:
-        grid = table.next_set.grid
-        row_of, w_next = ev.row_of(nxt).numpy(), ev.values[k + 1].contiguous().numpy()
-    else:  # the finish: nothing goes on
-        grid, row_of, w_next = table.grid, np.zeros(1, dtype=np.int64), np.full(1, np.nan, dtype=np.float32)
     out = np.empty(n, dtype=np.float32)
-    kernels.entry_backup(cols["code"], cols["steps"], cols["next_key"], cols["next_offset"],
-                         np.asarray(grid.spacing[:2], dtype=np.float64), np.asarray(grid.size, dtype=np.int64),
-                         row_of, w_next, float(failure_cost), out)
+    if not nxt:  # the finish: nothing goes on
+        kernels.entry_backup(cols["code"], cols["steps"], np.full((n, table.n_goals, 4), -1, dtype=np.int32),
+                             np.zeros((n, table.n_goals, 4), dtype=np.float32), np.zeros(1, dtype=np.float32),
+                             float(failure_cost), out)
+        return torch.from_numpy(out)
+    pair = (table.context, nxt)
+    if pair not in corners:
+        grid, g = table.next_set.grid, table.n_goals
+        rows, weights = np.empty((n, g, 4), dtype=np.int32), np.empty((n, g, 4), dtype=np.float32)
+        kernels.entry_corners(cols["code"], cols["next_key"], cols["next_offset"],
+                              np.asarray(grid.spacing[:2], dtype=np.float64), np.asarray(grid.size, dtype=np.int64),
+                              ev.row_of(nxt).numpy(), ev.values.shape[1] - 1, rows, weights)
+        corners[pair] = (rows, weights)
+    rows, weights = corners[pair]
+    kernels.entry_backup(cols["code"], cols["steps"], rows, weights, ev.values[k + 1].contiguous().numpy(),
+                         float(failure_cost), out)
     return torch.from_numpy(out)
 
 

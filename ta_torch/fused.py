@@ -86,8 +86,10 @@ def warm_up() -> float:
                      z(0, 1, dtype=f4), 1, 1)
     k.choose_options(z(0, 1, dtype=f4), z(0, 1, dtype=f4), z(0, dtype=i8), z(0, dtype=f4), f4(1.0), z(0, dtype=i8))
     k.option_limits(z(0, 1, dtype=f4), z(0, dtype=i8), f4(1.0), f4(1.0), z(0, dtype=i8))
-    k.entry_backup(z(0, 1, dtype=np.uint8), z(0, 1, dtype=np.int32), z(0, 1, dtype=np.int32), z(0, 1, 2, dtype=f4),
-                   z(2), z(4, dtype=i8), z(1, dtype=i8), z(1, dtype=f4), 1.0, z(0, dtype=f4))
+    k.entry_corners(z(0, 1, dtype=np.uint8), z(0, 1, dtype=np.int32), z(0, 1, 2, dtype=f4), z(2), z(4, dtype=i8),
+                    z(1, dtype=i8), 1, z(0, 1, 4, dtype=np.int32), z(0, 1, 4, dtype=f4))
+    k.entry_backup(z(0, 1, dtype=np.uint8), z(0, 1, dtype=np.int32), z(0, 1, 4, dtype=np.int32), z(0, 1, 4, dtype=f4),
+                   z(1, dtype=f4), 1.0, z(0, dtype=f4))
     k.sample_entries(z(1, dtype=i8), z(1, 4), z(1, 1, dtype=f4), 0, z(0, dtype=i8), z(0, dtype=np.bool_), z(4),
                      z(1, dtype=f4), 1, 1, z(0, 4), z(0, dtype=i8), z(0, dtype=i8), z(0, 1, dtype=f4))
     k.assign_going(*[z(0, dtype=i8) for _ in range(8)])

@@ -398,15 +398,61 @@ def start_pool(out):
 
 
 @_njit
-def entry_backup(code, steps, next_key, next_offset, spacing, size, row_of, w_next, failure_cost, out):
-    """``entry_values``' backup of one tile, ``W_k(n) = min_g Q_k(n, g)``, into ``out (R,)``: over rows ``(R, G)`` of
-    its context table (``code`` uint8, ``steps`` int32, ``next_key`` int32, ``next_offset (R, G, 2)`` float32), the
-    next tile's values ``w_next`` (float32, NaN for a node not in its table) at the rows ``row_of`` of its grid's nodes
-    (``spacing (2,)`` in x and y and ``size (4,)`` of that grid). The corners and weights of an end state are those of
-    ``model_keys.decode_corners``; a loop over rows and options instead of ``entry_values``' sparse product (the same
-    values up to float rounding)."""
+def entry_corners(code, next_key, next_offset, spacing, size, row_of, missing, rows, weights):
+    """The corners of every end state of a context table in the next tile's table, for ``entry_values``: over rows
+    ``(R, G)`` (``code`` uint8, ``next_key`` int32, ``next_offset (R, G, 2)`` float32), into ``rows (R, G, 4)`` int32
+    (the next table's rows, from ``row_of`` over its grid's nodes: ``spacing (2,)`` in x and y, ``size (4,)``) and
+    ``weights (R, G, 4)`` float32, the corners' weights of ``model_keys.decode_corners`` rescaled over the corners in
+    the next table (row ``missing`` is none). An outcome that did not go on, or has no corner there, gets ``rows``
+    -1 (its weights 0)."""
     n_rows, n_goals = code.shape
     plane = size[2] * size[3]
+    stride = size[1] * plane
+    for r in range(n_rows):
+        for g in range(n_goals):
+            rows[r, g, 0] = -1
+            for corner in range(4):
+                weights[r, g, corner] = 0.0
+            if code[r, g] != 0:  # finished, failed or not run: nothing to interpolate
+                continue
+            key = np.int64(next_key[r, g])
+            ix = key // stride
+            iy = (key - ix * stride) // plane
+            base = key - ix * stride - iy * plane
+            t0 = min(max(ix + np.float64(next_offset[r, g, 0]) / spacing[0], 0.0), size[0] - 1.0)
+            t1 = min(max(iy + np.float64(next_offset[r, g, 1]) / spacing[1], 0.0), size[1] - 1.0)
+            x0 = np.int64(min(np.floor(t0), max(size[0] - 2, 0)))
+            y0 = np.int64(min(np.floor(t1), max(size[1] - 2, 0)))
+            fx, fy = t0 - x0, t1 - y0
+            x1, y1 = min(x0 + 1, size[0] - 1), min(y0 + 1, size[1] - 1)
+            total = 0.0
+            for corner in range(4):
+                xi = x1 if corner >= 2 else x0
+                yi = y1 if corner % 2 == 1 else y0
+                w = (fx if corner >= 2 else 1.0 - fx) * (fy if corner % 2 == 1 else 1.0 - fy)
+                row = row_of[base + xi * stride + yi * plane]
+                if w > 0 and row != missing:
+                    rows[r, g, corner] = row
+                    weights[r, g, corner] = w
+                    total += w
+                else:
+                    rows[r, g, corner] = 0
+            if total > 1e-9:
+                for corner in range(4):
+                    weights[r, g, corner] = weights[r, g, corner] / total
+            else:
+                rows[r, g, 0] = -1
+                for corner in range(4):
+                    weights[r, g, corner] = 0.0
+
+
+@_njit
+def entry_backup(code, steps, rows, weights, w_next, failure_cost, out):
+    """``entry_values``' backup of one tile, ``W_k(n) = min_g Q_k(n, g)``, into ``out (R,)``: over rows ``(R, G)`` of
+    its context table (``code`` uint8, ``steps`` int32) and the corners of their end states in the next tile's table
+    (``entry_corners``: ``rows``, ``weights (R, G, 4)``), with the next tile's values ``w_next`` (float32). The same
+    values as ``entry_values``' sparse product up to float rounding."""
+    n_rows, n_goals = code.shape
     for r in range(n_rows):
         best = np.inf
         for g in range(n_goals):
@@ -414,30 +460,10 @@ def entry_backup(code, steps, next_key, next_offset, spacing, size, row_of, w_ne
             q = np.float64(steps[r, g])
             if c == 1:  # finished
                 pass
-            elif c != 0:  # failed or not run
+            elif c != 0 or rows[r, g, 0] < 0:  # failed, not run, or landed where the next table has no corner
                 q += failure_cost
-            else:  # went on: W_next interpolated at its end state over the corners in the next table
-                key = np.int64(next_key[r, g])
-                iy = (key // plane) % size[1]
-                ix = key // (plane * size[1])
-                base = key - (ix * size[1] + iy) * plane
-                t0 = min(max(ix + np.float64(next_offset[r, g, 0]) / spacing[0], 0.0), size[0] - 1.0)
-                t1 = min(max(iy + np.float64(next_offset[r, g, 1]) / spacing[1], 0.0), size[1] - 1.0)
-                x0 = min(np.floor(t0), max(size[0] - 2, 0))
-                y0 = min(np.floor(t1), max(size[1] - 2, 0))
-                fx, fy = t0 - x0, t1 - y0
-                x0i, y0i = np.int64(x0), np.int64(y0)
-                x1i, y1i = min(x0i + 1, size[0] - 1), min(y0i + 1, size[1] - 1)
-                stride = size[1] * plane
-                num, den = 0.0, 0.0
+            else:
                 for corner in range(4):
-                    xi = x1i if corner >= 2 else x0i
-                    yi = y1i if corner % 2 == 1 else y0i
-                    w = (fx if corner >= 2 else 1.0 - fx) * (fy if corner % 2 == 1 else 1.0 - fy)
-                    v = w_next[row_of[base + xi * stride + yi * plane]]
-                    if w > 0 and not np.isnan(v):
-                        num += w * v
-                        den += w
-                q += num / den if den > 1e-9 else failure_cost
+                    q += weights[r, g, corner] * w_next[rows[r, g, corner]]
             best = min(best, q)
         out[r] = best

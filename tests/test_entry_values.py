@@ -25,14 +25,16 @@ FAILURE = 1000.0
 
 
 def _tables(tiles: str, thin: str | None = None, settings: ModelSettings | None = None):
-    """The option model of ``tiles``'s contexts; ``thin``: a context whose table keeps only every other entry node (so
-    that some corners of landings are not in it)."""
+    """The option model of ``tiles``'s contexts; ``thin``: a context whose table keeps only every other entry node and
+    none at speed index 2 (so that some corners of landings, or all, are not in it)."""
     library, settings = small_library(), settings or ModelSettings()
     contexts = [c for c in track_contexts(tiles) if c != thin]
     tables = {name: table for name, (table, _) in build_tables(library, settings, contexts).items()}
     if thin is not None:
-        local, key = entry_band(library.sets[thin[0]].grid)
-        built = build_tables(library, settings, [thin], local=local[::2], key=key[::2])
+        grid = library.sets[thin[0]].grid
+        local, key = entry_band(grid)
+        keep = (torch.arange(len(key)) % 2 == 0) & (key % grid.size[3] != 2)  # and no node at speed index 2
+        built = build_tables(library, settings, [thin], local=local[keep], key=key[keep])
         tables[thin] = built[thin][0]
     return library, tables
 

@@ -26,7 +26,10 @@ TRACK_NAMES = {tiles: name for name, tiles in STANDARD_TRACKS.items()}
 NOT_FINISHED, OFF, NONE, NOT_RUN = "not finished", "off", "-", "not run"
 # What a job ran (conf/method/*.yaml), and its label in every table.
 METHODS = {"flat": "flat baseline", "dp": "DP, stored option model", "dp_simulated": "DP, options simulated per run",
-           "qlearning": "Algorithm 1", "dqn": "DQN (SB3)", "ppo": "PPO (SB3)"}
+           "qlearning": "Algorithm 1", "dqn": "DQN (SB3)", "ppo": "PPO (SB3)",
+           "dp_argmin": "DP, stored option model, plain argmin", "dp_simulated_argmin":
+           "DP, options simulated per run, plain argmin", "qlearning_argmin": "Algorithm 1, plain argmin",
+           "dp_entry": "DP, entry values, plain argmin", "dp_entry_lookahead": "DP, entry values, look-ahead"}
 HRL_METHODS = ("dp", "dp_simulated", "qlearning")
 PEER_METHODS = ("dqn", "ppo")  # the peer stage's agents (conf/peer)
 # low_level._target_ (or the flat stage's recorded learner name) -> label
@@ -67,7 +70,11 @@ class Job:
     @property
     def method(self) -> str:
         """Its abstract learner for a job with an HRL stage (``METHODS``; another learner's name as it recorded it),
-        else the deep agent of its peer stage (``dqn``, ``ppo``), else ``flat`` (whichever its flat learner)."""
+        else the deep agent of its peer stage (``dqn``, ``ppo``), else ``flat`` (whichever its flat learner).
+
+        The lap controller is named where it is not the learner's own (``conf/method``): ``_argmin`` for the plain
+        argmin with the completion values, ``_lookahead`` for the look-ahead with values at entry nodes (``dp_entry``).
+        """
         hrl = self.stage("hrl")
         if hrl is None:
             peer = self.stage("peer")
@@ -76,9 +83,14 @@ class Job:
             return "flat"
         abstract = hrl.get("abstract") or self.config.get("abstract") or {}
         name = abstract.get("name") or str(abstract.get("_target_", "?")).rsplit(".", 1)[-1]
+        argmin = is_argmin(hrl.get("controller") or self.config.get("controller") or {})
+        if name in ("dp", "AbstractDP") and abstract.get("values", "cell") == "entry":
+            return "dp_entry" if argmin else "dp_entry_lookahead"
         if name in ("dp", "AbstractDP"):
-            return "dp" if abstract.get("precompute", True) else "dp_simulated"
-        return "qlearning" if name in ("qlearning", "AbstractQLearning") else name
+            name = "dp" if abstract.get("precompute", True) else "dp_simulated"
+        elif name in ("qlearning", "AbstractQLearning"):
+            name = "qlearning"
+        return f"{name}_argmin" if argmin else name
 
     @property
     def flat_learner(self) -> str:
@@ -91,6 +103,12 @@ class Job:
 
     def stage(self, name: str) -> dict | None:
         return self.results.get(name)
+
+
+def is_argmin(controller: dict) -> bool:
+    """Whether a run's ``controller`` settings are the plain argmin: no look-ahead, no ties."""
+    return (controller.get("lookahead") == 0 and not controller.get("centre_tie", 0.25)
+            and not controller.get("cruise_tie", 1.0))
 
 
 def method_label(method: str) -> str:
