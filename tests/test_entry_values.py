@@ -10,11 +10,14 @@ import pytest
 import torch
 from libraries import small_library
 
+import ta_torch.policy
+
 from ta_torch import fused
 from ta_torch.abstract import AbstractDP
 from ta_torch.abstract.base import AbstractError
 from ta_torch.entry_values import solve_entry_values
 from ta_torch.evaluate import drive
+from ta_torch.executor import run_options
 from ta_torch.model_keys import decode_state, entry_band
 from ta_torch.option_model import FINISHED, GOING, ModelSettings, build_tables, tile_context, track_contexts
 from ta_torch.policy import ControllerSettings, HRLController
@@ -162,6 +165,25 @@ def test_dp_with_entry_values_drives_the_argmin_lap_it_predicts():
     predicted = float((steps + onward).amin())
     assert float(d.predicted_steps[0] + d.predicted_completion[0]) == pytest.approx(predicted, abs=1e-4)
     assert abs(lap.steps - predicted) <= 4
+
+
+def test_the_argmin_lap_on_entry_values_runs_no_option_ahead(monkeypatch):
+    """With ``lookahead=0`` every score comes from the tables: the look-ahead's option runs are never called (the
+    car still drives its options, step by step), and a look-ahead of one tile calls them."""
+    calls = []
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return run_options(*args, **kwargs)
+
+    monkeypatch.setattr(ta_torch.policy, "run_options", counting)
+    track = make_track("SSLS", closed=False)
+    policy = AbstractDP(values="entry").learn(track, small_library()).policy
+    assert drive(track, HRLController(policy, 100, ControllerSettings.argmin()), "hrl", 500).finished
+    assert calls == []
+    ahead = ControllerSettings(lookahead=1, centre_tie=0.0, cruise_tie=0.0)
+    assert drive(track, HRLController(policy, 100, ahead), "hrl", 500).finished
+    assert len(calls) >= len(track.tiles)
 
 
 def test_entry_values_need_the_stored_model_at_every_node():

@@ -497,6 +497,26 @@ def test_the_speedup_end_to_end_counts_the_lap_controller_and_borrows_the_flat_s
     assert float(transfer["option model CPU s"]) == 2.0  # 1_dp's: the only job with an option model
 
 
+def test_the_report_names_each_dp_variant_and_a_controller_other_than_the_methods_own(tmp_path):
+    """The DP on cells or on entry values, and the plain argmin or the look-ahead, are four rows, each labelled."""
+    m1 = STANDARD_TRACKS["m1"]
+    argmin = {"lookahead": 0, "centre_tie": 0.0, "cruise_tie": 0.0}
+    look = {"lookahead": 2, "centre_tie": 0.25, "cruise_tie": 1.0}
+    _job(tmp_path, "0_flat", m1, flat=(24, 12.0), seed=0)
+    for i, (values, controller) in enumerate([("cell", look), ("cell", argmin), ("entry", argmin), ("entry", look)]):
+        _job(tmp_path, f"{i + 1}_dp", m1, hrl=(25 + i, 0.5, 9.0), seed=0, drive=1.0)
+        path = tmp_path / f"{i + 1}_dp" / "results.json"
+        results = json.loads(path.read_text())
+        results["hrl"]["abstract"]["values"] = values
+        results["hrl"]["controller"] = controller
+        path.write_text(json.dumps(results))
+    assert [j.method for j in load_jobs(tmp_path)] == ["flat", "dp", "dp_argmin", "dp_entry", "dp_entry_lookahead"]
+    write_report(tmp_path, "transfer")
+    labels = [r["abstract learner"] for r in _csv(tmp_path / "transfer.csv") if r["abstract learner"] != "off"]
+    assert labels == ["DP, stored option model", "DP, stored option model, plain argmin",
+                      "DP, entry values, plain argmin", "DP, entry values, look-ahead"]
+
+
 def test_a_baseline_from_another_sweep_gives_regret_to_jobs_without_flat(tmp_path):
     tiles = STANDARD_TRACKS["m3"]
     _job(tmp_path / "hrl_only", "0_track=m3", tiles, hrl=(125, 2.0, 50.0))
