@@ -11,7 +11,6 @@ import torch
 from libraries import small_library
 
 import ta_torch.policy
-
 from ta_torch import fused
 from ta_torch.abstract import AbstractDP
 from ta_torch.abstract.base import AbstractError
