@@ -32,7 +32,7 @@ def summary(results: dict, out_dir: str) -> str:
     if "hrl" in results:
         hrl = results["hrl"]
         lines.append(f"  hrl   lap {_lap(hrl)}, abstract stage {hrl['cpu_s']:.2f} s CPU, "
-                     f"lap controller {hrl.get('drive_cpu_s', float('nan')):.2f} s CPU")
+                     f"lap controller {hrl.get('controller_cpu_s', hrl.get('drive_cpu_s', float('nan'))):.2f} s CPU")
     if "peer" in results:
         peer = results["peer"]
         lines.append(f"  peer  lap {_lap(peer)}, trained in {peer['cpu_s']:.1f} s CPU")

@@ -103,12 +103,14 @@ def speedup(hrl: dict | None, flat: dict | None) -> float | None:
 
 def speedup_end_to_end(hrl: dict | None, flat: dict | None) -> float | None:
     """Flat learning CPU seconds over the HRL stage's abstract stage and lap controller together
-    (``flat.cpu_s / (hrl.cpu_s + hrl.drive_cpu_s)``): what ``speedup`` leaves out is the controller's look-ahead,
-    which runs options on the track at every tile entry. None when a stage or either HRL time is missing, or the
-    two took no measurable time."""
+    (``flat.cpu_s / (hrl.cpu_s + hrl.controller_cpu_s)``): what ``speedup`` leaves out is the controller, whose
+    look-ahead runs options on the track at every tile entry. The controller's own CPU time counts (its choices and
+    the options' greedy actions), not the simulator's steps of the lap, which the flat lap takes uncounted too;
+    results without it fall back to the whole lap's (``drive_cpu_s``). None when a stage or either HRL time is
+    missing, or the two took no measurable time."""
     if hrl is None or flat is None or flat.get("cpu_s") is None:
         return None
-    abstract, controller = hrl.get("cpu_s"), hrl.get("drive_cpu_s")
+    abstract, controller = hrl.get("cpu_s"), hrl.get("controller_cpu_s", hrl.get("drive_cpu_s"))
     if abstract is None or controller is None or not abstract + controller:
         return None
     return flat["cpu_s"] / (abstract + controller)

@@ -217,7 +217,7 @@ def run_hrl(p: Plan, board: Board, out_dir: Path, reuse: bool, checkpoint: Check
                     "wall_s": library.stats.get("wall_s"), "bytes": p.library_path.stat().st_size,
                     "read": run.read_s, "stats": library.stats},
         **({"option_model": run.model_info} if run.model_info is not None else {}),
-        "drive_cpu_s": lap.cpu_s, "drive_read_s": lap.read_s, "fused": {"available": fused.available(), "warm_up_s": run.warm_up_s},
+        "drive_cpu_s": lap.cpu_s, "controller_cpu_s": lap.controller_cpu_s, "drive_read_s": lap.read_s, "fused": {"available": fused.available(), "warm_up_s": run.warm_up_s},
         "controller": asdict(p.controller),
         "partition": p.partition.name, "options": lap.options, "option_cutoffs": lap.cutoffs,
         "decisions": lap.decisions.to_json(),

@@ -12,6 +12,7 @@ learners (``ta_torch.abstract``) estimate ``C``, the controller drives with it.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -223,7 +224,8 @@ class HRLController:
     then picks again from where it is, among the options of that tile that have not failed it yet.
 
     Every decision is recorded (one batched append per step that has any, read back by ``decisions()``): the tile,
-    cell, option, its predicted cost and completion, and afterwards the steps it took.
+    cell, option, its predicted cost and completion, and afterwards the steps it took. ``cpu_s`` sums the CPU time
+    spent in ``act`` (choosing options, the look-ahead, the options' greedy actions; not the simulator's steps).
     """
 
     def __init__(self, policy: AbstractPolicy, option_step_limit: int, settings: ControllerSettings | None = None,
@@ -250,8 +252,15 @@ class HRLController:
         self.cutoffs = 0
         self.t = 0  # act() calls since reset: every car's step
         self._records: list[tuple[torch.Tensor, ...]] = []
+        self.cpu_s = 0.0  # this thread's CPU seconds inside act() since reset: the controller's own cost
 
     def act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
+        start = time.thread_time()
+        action = self._act(state, tile)
+        self.cpu_s += time.thread_time() - start
+        return action
+
+    def _act(self, state: torch.Tensor, tile: torch.Tensor) -> torch.Tensor:
         entering = tile != self.tile
         stuck = ~entering & (self.age >= self.option_step_limit)
         if bool(entering.any()):

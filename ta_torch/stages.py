@@ -191,6 +191,7 @@ class AbstractRun:
     wall_s: float
     model_info: dict | None = None
     read_s: dict = field(default_factory=dict)
+    controller_cpu_s: float = 0.0
     warm_up_s: float = 0.0
 
 
@@ -226,7 +227,9 @@ class HRLLap(Lap):
     Attributes:
         decisions: every option choice (``policy.Decisions``: tile, cell, option, predicted and realised steps).
         options: the option chosen at each decision, in order; cutoffs: how many options were cut off.
-        cpu_s: the controller's CPU seconds for the lap (its look-ahead included); read_s: reading (checking,
+        cpu_s: the lap's CPU seconds (the simulator's steps and the controller's); controller_cpu_s: the
+            controller's own (``HRLController.cpu_s``: its choices, look-ahead included, and the options' greedy
+            actions); read_s: reading (checking,
             decompressing) the options' tables it drives with, before the lap is timed (``timed``'s dict).
     """
 
@@ -235,6 +238,7 @@ class HRLLap(Lap):
     cutoffs: int = 0
     cpu_s: float = 0.0
     read_s: dict = field(default_factory=dict)
+    controller_cpu_s: float = 0.0
 
 
 def hrl_lap(run: AbstractRun, controller: ControllerSettings | None = None, max_steps: int = MAX_STEPS) -> HRLLap:
@@ -246,7 +250,7 @@ def hrl_lap(run: AbstractRun, controller: ControllerSettings | None = None, max_
     _, read_s = timed(lambda: run.library.read(track_kinds(run.track.tiles)))
     lap, times = timed(lambda: drive(run.track, ctl, "hrl", max_steps))
     return HRLLap(lap.track, lap.policy, lap.states, lap.actions, lap.finished, ctl.decisions(), ctl.goals,
-                  ctl.cutoffs, times["cpu_s"], read_s)
+                  ctl.cutoffs, times["cpu_s"], read_s, ctl.cpu_s)
 
 
 __all__ = [

@@ -12,6 +12,7 @@ from reference_sim import replay_trajectory
 from ta_torch.app import CONF_DIR, plan, run, summary
 from ta_torch.errors import ConfigError
 from ta_torch.evaluate import speedup, speedup_end_to_end
+from ta_torch.policy import ControllerSettings
 from ta_torch.resume import completed_results
 
 GROUPS = {name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("*.yaml"))
@@ -62,9 +63,10 @@ def test_end_to_end_run_writes_results_and_trajectories_that_replay(tmp_path):
     assert on_disk["regret"] == pytest.approx(
         (on_disk["hrl"]["steps"] - on_disk["flat"]["steps"]) / on_disk["hrl"]["steps"])
     assert on_disk["speedup"] == pytest.approx(on_disk["flat"]["cpu_s"] / on_disk["hrl"]["cpu_s"])
-    # end to end: the lap controller's CPU counted with the abstract stage's
+    # end to end: the lap controller's CPU counted with the abstract stage's (its own: the lap's is more)
     assert on_disk["speedup_end_to_end"] == pytest.approx(
-        on_disk["flat"]["cpu_s"] / (on_disk["hrl"]["cpu_s"] + on_disk["hrl"]["drive_cpu_s"]))
+        on_disk["flat"]["cpu_s"] / (on_disk["hrl"]["cpu_s"] + on_disk["hrl"]["controller_cpu_s"]))
+    assert 0 < on_disk["hrl"]["controller_cpu_s"] <= on_disk["hrl"]["drive_cpu_s"]
     assert on_disk["speedup_end_to_end"] < on_disk["speedup"]
     assert on_disk["config"]["track"]["tiles"] == "SSLSSR"
     decisions = on_disk["hrl"]["decisions"]  # every option choice, with its prediction and the steps it took
@@ -124,6 +126,8 @@ def test_speedup_end_to_end_counts_the_lap_controller():
     assert speedup_end_to_end(hrl, None) is None and speedup_end_to_end(None, flat) is None
     assert speedup_end_to_end({"cpu_s": 0.0, "drive_cpu_s": 0.0}, flat) is None
     assert speedup_end_to_end({"cpu_s": 0.0, "drive_cpu_s": 2.0}, flat) == 6.0
+    # the controller's own CPU time where recorded, not the whole lap's
+    assert speedup_end_to_end({"cpu_s": 0.5, "drive_cpu_s": 9.0, "controller_cpu_s": 1.5}, flat) == 6.0
 
 
 def test_transfer_reuses_the_library_without_relearning(tmp_path):
@@ -141,6 +145,7 @@ METHODS = {"flat": ((True, False, False), "ValueIteration", None, None),
            "flat_qlearning": ((True, False, False), "QLearning", None, None),
            "dp": ((False, True, False), "ValueIteration", "AbstractDP", None),
            "dp_simulated": ((False, True, False), "ValueIteration", "AbstractDP", None),
+           "dp_entry": ((False, True, False), "ValueIteration", "AbstractDP", None),
            "qlearning": ((False, True, False), "ValueIteration", "AbstractQLearning", None),
            "dqn": ((False, False, True), "ValueIteration", None, "dqn"),
            "ppo": ((False, False, True), "ValueIteration", None, "ppo")}
@@ -161,3 +166,5 @@ def test_every_method_composes_and_plans(method):
     assert (None if p.peer is None else p.peer.algo) == peer
     if method == "dp_simulated":
         assert p.abstract.precompute is False
+    if method == "dp_entry":
+        assert p.abstract.values == "entry" and p.controller == ControllerSettings.argmin()

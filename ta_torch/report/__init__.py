@@ -25,7 +25,7 @@ experiments run the flat baseline once per track and seed, in a job of its own),
 a seed (value iteration) may lend its result to every seed. Speed-up is the flat stage's CPU s over the abstract
 stage's (SPEC section 6); every table that shows one abstract learner's speed-up shows every learner's the sweep ran,
 each labelled, and names those it did not run. Beside it, the speed-up end to end divides the flat stage's CPU s by
-the abstract stage's and the lap controller's together (``hrl.drive_cpu_s``: the greedy lap with its look-ahead); a
+the abstract stage's and the lap controller's together (``hrl.controller_cpu_s``: its choices with their look-ahead); a
 results.json that did not record it gets it from its stages and the flat result it uses.
 
 A sweep writes its report when it ends through the Hydra callback ``callbacks.SweepReport``.

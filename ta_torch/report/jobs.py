@@ -216,8 +216,9 @@ def library_of(hrl: dict | None) -> dict:
 
 
 def controller_cpu(hrl: dict | None) -> float | None:
-    """CPU seconds of the HRL stage's lap controller (its look-ahead included)."""
-    return (hrl or {}).get("drive_cpu_s")
+    """CPU seconds of the HRL stage's lap controller (its look-ahead included; ``evaluate.speedup_end_to_end``)."""
+    hrl = hrl or {}
+    return hrl.get("controller_cpu_s", hrl.get("drive_cpu_s"))
 
 
 def model_cpu(hrl: dict | None) -> float | None:
