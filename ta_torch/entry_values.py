@@ -35,9 +35,8 @@ import torch
 
 import ta_torch.fused_kernels as kernels
 from ta_torch import fused
-from ta_torch.model_keys import decode_corners
-from ta_torch.option_model import FINISHED, GOING, ContextModel, tile_context
-from ta_torch.options import OptionLibrary
+from ta_torch.model_keys import decode_corners, mirror_nodes
+from ta_torch.option_model import FINISHED, GOING, ContextModel, OptionModelError, next_mirrored, tile_context
 from ta_torch.track import Track
 
 
@@ -78,13 +77,26 @@ class EntryValues:
         values: ``(K, R + 1)`` float32: ``W_k`` at row ``r`` of tile ``k``'s table (``R``: the most rows of a
             table), NaN past a table's rows; the last column is always NaN (the row of a node not in a table).
         failure_cost: the cost of an option that was cut off or could not finish in time.
+        mirrored: ``(K,)`` whether tile ``k``'s table holds its end states mirrored (``next_mirrored``).
+        n_rows: the rows of each table these values cover (a table may grow later; its new rows are not read).
     """
 
     tables: dict[str, ContextModel]
     context: list[str]
     values: torch.Tensor
     failure_cost: float
+    mirrored: list[bool]
+    n_rows: dict[str, int] = field(default_factory=dict)
     _row_of: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
+    _mirror: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        for name, table in self.tables.items():  # every map fixed now: rows a table gains later are not read
+            self.n_rows.setdefault(name, len(table.outcomes))
+            rows = torch.full((table.grid.n_nodes + 1,), self.values.shape[1] - 1, dtype=torch.long)
+            keys = table.outcomes.keys[:self.n_rows[name]]
+            rows[keys] = torch.arange(len(keys))  # distinct keys: a plain write
+            self._row_of[name] = rows
 
     @property
     def n_goals(self) -> int:
@@ -92,18 +104,19 @@ class EntryValues:
 
     def finite_values(self) -> torch.Tensor:
         """``W_k`` at every row of every tile's table, flattened (the NaN padding left out)."""
-        return torch.cat([self.values[k, :len(self.tables[name].outcomes)] for k, name in enumerate(self.context)])
+        return torch.cat([self.values[k, :self.n_rows[name]] for k, name in enumerate(self.context)])
 
-    def row_of(self, name: str) -> torch.Tensor:
+    def row_of(self, name: str, mirrored: bool = False) -> torch.Tensor:
         """``(M + 1,)`` long: the row of every grid node of context ``name``'s tile grid in its table, ``R`` (the NaN
-        column of ``values``) for a node not in it (and for index ``M``, a padding corner)."""
-        if name not in self._row_of:
-            table = self.tables[name]
-            rows = torch.full((table.grid.n_nodes + 1,), self.values.shape[1] - 1, dtype=torch.long)
-            keys = table.outcomes.keys
-            rows[keys] = torch.arange(len(keys))  # distinct keys: a plain write
-            self._row_of[name] = rows
-        return self._row_of[name]
+        column of ``values``) for a node not in it (and for index ``M``, a padding corner); ``mirrored``: the row of
+        each node's mirror image (``model_keys.mirror_nodes``)."""
+        rows = self._row_of[name]
+        if not mirrored:
+            return rows
+        if name not in self._mirror:
+            grid = self.tables[name].grid
+            self._mirror[name] = rows.index_select(0, torch.cat([mirror_nodes(grid), torch.tensor([grid.n_nodes])]))
+        return self._mirror[name]
 
     def onward(self, tile: torch.Tensor, land: _Landings) -> torch.Tensor:
         """``(P,)`` ``onward_k(n, g)`` of the flattened outcomes ``land`` of cars in tiles ``tile (P,)`` (see the
@@ -111,43 +124,51 @@ class EntryValues:
         out = torch.where(land.code == FINISHED, 0.0, self.failure_cost)
         going = (land.code == GOING).nonzero().flatten()
         if len(going):
-            nxt = tile.index_select(0, going) + 1
+            here = tile.index_select(0, going)
+            nxt = here + 1
             width = self.values.shape[1]
-            # the next tiles of these cars may be of several contexts: a loop over the contexts, batched over cars
+            # the next tiles of these cars may be of several contexts, their end states mirrored or not: a loop over
+            # (context, mirrored), batched over cars
             rows = torch.empty_like(land.node.index_select(0, going))
-            names = [self.context[k] for k in range(len(self.context))]
-            for name in sorted({names[int(k)] for k in torch.unique(nxt)}):
-                of = torch.tensor([n == name for n in names]).index_select(0, nxt).nonzero().flatten()
-                rows[of] = self.row_of(name).index_select(0, land.node.index_select(0, going[of]).reshape(-1)).view(
-                    len(of), -1)  # distinct cars: a plain write
+            names = [self.context[k + 1] if k + 1 < len(self.context) else "" for k in range(len(self.context))]
+            groups = sorted({(names[int(k)], self.mirrored[int(k)]) for k in torch.unique(here)})
+            for name, flip in groups:
+                in_group = torch.tensor([(n, m) == (name, flip) for n, m in zip(names, self.mirrored)])
+                of = in_group.index_select(0, here).nonzero().flatten()
+                nodes = land.node.index_select(0, going[of])
+                rows[of] = self.row_of(name, flip).index_select(0, nodes.reshape(-1)).view(nodes.shape)  # distinct cars
             flat = (nxt[:, None] * width + rows).reshape(-1)
             value = self.values.view(-1).index_select(0, flat).view(rows.shape)
             out = out.index_copy(0, going, read_corners(value, land.weight.index_select(0, going), self.failure_cost))
         return out
 
-    def parts(self, local: torch.Tensor, tile: torch.Tensor, library: OptionLibrary) -> tuple[torch.Tensor, ...]:
-        """``(steps, onward)``, each ``(N, G)``: ``sum_c w_c steps_g(n_c)`` and ``sum_c w_c onward_k(n_c, g)`` over the
-        corners ``n_c`` of cars entering tiles ``tile (N,)`` at option-frame states ``local (N, 4)``; their sum is
-        the interpolated ``Q_k(s, g)``. Corners outside the table are left out (see the module docstring)."""
+    def parts(self, local: torch.Tensor, tile: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(steps, onward, known)``: ``sum_c w_c steps_g(n_c)`` and ``sum_c w_c onward_k(n_c, g)``, each ``(N, G)``,
+        over the corners ``n_c`` of cars in tiles ``tile (N,)`` at option-frame states ``local (N, 4)``; their sum is
+        the interpolated ``Q_k(s, g)``. Corners outside the table are left out (see the module docstring); ``known
+        (N,)`` is False for a car with no corner in it (a car re-deciding inside a tile, past the entry band: its
+        steps there read 0 and its onward ``failure_cost``)."""
         n, g = local.shape[0], self.n_goals
         steps, onward = torch.empty(n, g), torch.empty(n, g)
+        known = torch.empty(n, dtype=torch.bool)
         names = self.context
         for name in sorted({names[int(k)] for k in torch.unique(tile)}):  # a loop over contexts, batched over cars
             of = torch.tensor([c == name for c in names]).index_select(0, tile).nonzero().flatten()
             table = self.tables[name]
-            corners = library.sets[name[0]].grid.locate(local.index_select(0, of))
+            corners = table.grid.locate(local.index_select(0, of))
             rows = self.row_of(name).index_select(0, corners.index.reshape(-1))  # (m * C,)
-            present = rows < len(table.outcomes)
+            present = rows < self.values.shape[1] - 1
             land = landings(table, torch.where(present, rows, 0))
-            k = tile.index_select(0, of).repeat_interleave(corners.index.shape[1] * g)
             c = corners.index.shape[1]
+            k = tile.index_select(0, of).repeat_interleave(c * g)
             weight = (corners.weight.float().reshape(-1) * present).view(-1, c)  # (m, C)
             per_corner = torch.stack([land.steps, self.onward(k, land)], 1).view(len(of), c, g, 2)
             w = weight[:, :, None].expand(-1, -1, g).transpose(1, 2)  # (m, G, C)
             both = [read_corners(per_corner[..., i].transpose(1, 2), w, self.failure_cost if i else 0.0)
                     for i in range(2)]
             steps[of], onward[of] = both  # distinct cars: plain writes
-        return steps, onward
+            known[of] = weight.sum(1) > 1e-9
+        return steps, onward, known
 
 
 def read_corners(value: torch.Tensor, weight: torch.Tensor, missing: float) -> torch.Tensor:
@@ -160,19 +181,20 @@ def read_corners(value: torch.Tensor, weight: torch.Tensor, missing: float) -> t
     return torch.where(total > 1e-9, mean, missing)
 
 
-def _pair(ev: EntryValues, table: ContextModel, nxt: str, failure_cost: float):
+def _pair(ev: EntryValues, table: ContextModel, nxt: str, flip: bool, failure_cost: float):
     """``(base (P,), matrix)`` of a tile of ``table``'s context followed by a tile of context ``nxt`` (``""``: the
-    finish), over its ``P = R * G`` outcomes: ``Q = base + matrix @ W_next``. ``base``: the steps, plus
-    ``failure_cost`` for an option cut off, not run, or landing where the next table has no corner; ``matrix``: the
-    sparse ``(P, R')`` interpolation of ``W_next`` at the outcomes that went on (rows of the others empty), None at
-    the finish."""
-    p = len(table.outcomes) * table.n_goals
-    land = landings(table, torch.arange(len(table.outcomes)))
+    finish; ``flip``: the table's end states are the mirror images of the real ones, ``next_mirrored``), over its
+    ``P = R * G`` outcomes: ``Q = base + matrix @ W_next``. ``base``: the steps, plus ``failure_cost`` for an option
+    cut off, not run, or landing where the next table has no corner; ``matrix``: the sparse ``(P, R')``
+    interpolation of ``W_next`` at the outcomes that went on (rows of the others empty), None at the finish."""
+    n = ev.n_rows[table.context]
+    p = n * table.n_goals
+    land = landings(table, torch.arange(n))
     going = land.code == GOING
     if not nxt or not bool(going.any()):
         return torch.where(land.code == FINISHED, land.steps, land.steps + failure_cost), None
     sentinel = ev.values.shape[1] - 1
-    rows = ev.row_of(nxt).index_select(0, land.node.reshape(-1)).view(land.node.shape)
+    rows = ev.row_of(nxt, flip).index_select(0, land.node.reshape(-1)).view(land.node.shape)
     weight = land.weight * (rows < sentinel)
     total = weight.sum(1, keepdim=True)
     ok = going & (total[:, 0] > 1e-9)
@@ -188,30 +210,32 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
     """``W_k`` at every row of each tile's context table, by one backward pass over the tiles (see the module
     docstring). ``tables``: the option model's tables of the track's contexts (``option_model.obtain_model``).
 
-    On the compiled path (numba) the corners of every end state in the next table are found once per pair of contexts
-    (a tile's and its successor's; ``fused_kernels.entry_corners``), and a tile is one loop over its table's rows and
-    options (``fused_kernels.entry_backup``); on the torch path, per pair of contexts (a tile's and its successor's), the interpolation of ``W_{k+1}`` at every
-    outcome that went on is one sparse ``(P, R')`` matrix (made once), and a tile one sparse matrix-vector product and
-    a min over the options. The two agree up to float rounding."""
+    On the compiled path (numba) the corners of every end state in the next table are found once per pair of
+    contexts (a tile's and its successor's; ``fused_kernels.entry_corners``), and a tile is one loop over its
+    table's rows and options (``fused_kernels.entry_backup``); on the torch path, per pair of contexts, the
+    interpolation of ``W_{k+1}`` at every outcome that went on is one sparse ``(P, R')`` matrix (made once), and a
+    tile one sparse matrix-vector product and a min over the options. The two agree up to float rounding."""
     names = [tile_context(track.tiles, k) for k in range(track.n_tiles)]
     missing = sorted(set(names) - set(tables))
     if missing:
-        raise KeyError(f"option model tables missing for contexts {', '.join(missing)}")
+        raise OptionModelError(f"option model tables missing for contexts {', '.join(missing)} of track "
+                               f"{track.tiles}: build them with option_model.obtain_model")
     width = max(len(tables[n].outcomes) for n in set(names)) + 1
     ev = EntryValues({n: tables[n] for n in set(names)}, names, torch.full((track.n_tiles, width), float("nan")),
-                     float(failure_cost))
+                     float(failure_cost), [next_mirrored(track.tiles, k) for k in range(track.n_tiles)])
     compiled = fused.available()
-    pairs: dict[tuple[str, str], tuple[torch.Tensor, torch.Tensor | None]] = {}
+    pairs: dict[tuple[str, str, bool], tuple] = {}
     for k in reversed(range(track.n_tiles)):  # a loop over tiles, batched over every (row, option) of a table
         name, table = names[k], tables[names[k]]
-        r, g = len(table.outcomes), table.n_goals
+        r, g = ev.n_rows[name], table.n_goals
         nxt = names[k + 1] if k + 1 < track.n_tiles else ""
+        pair = (name, nxt, ev.mirrored[k])
         if compiled:
-            ev.values[k, :r] = _backup_compiled(ev, table, nxt, k, failure_cost, pairs)
+            ev.values[k, :r] = _backup_compiled(ev, table, pair, k, failure_cost, pairs)
             continue
-        if (name, nxt) not in pairs:
-            pairs[(name, nxt)] = _pair(ev, table, nxt, failure_cost)
-        base, matrix = pairs[(name, nxt)]
+        if pair not in pairs:
+            pairs[pair] = _pair(ev, table, nxt, ev.mirrored[k], failure_cost)
+        base, matrix = pairs[pair]
         q = base
         if matrix is not None:
             w_next = ev.values[k + 1, :-1].nan_to_num(float(failure_cost))  # padding rows: never read
@@ -220,25 +244,26 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
     return ev
 
 
-def _backup_compiled(ev: EntryValues, table: ContextModel, nxt: str, k: int, failure_cost: float,
+def _backup_compiled(ev: EntryValues, table: ContextModel, pair: tuple[str, str, bool], k: int, failure_cost: float,
                      corners: dict) -> torch.Tensor:
-    """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba); ``corners``: the end states' corners
-    in the next table by context pair (``fused_kernels.entry_corners``), filled on first use."""
-    n = len(table.outcomes)
+    """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba); ``pair``: (its context, the next
+    tile's or ``""``, whether its end states are mirrored); ``corners``: the end states' corners in the next table by
+    pair (``fused_kernels.entry_corners``), filled on first use."""
+    n, g = ev.n_rows[table.context], table.n_goals
     cols = {c: table.outcomes.columns[c][:n].contiguous().numpy() for c in ("code", "steps", "next_key", "next_offset")}
     out = np.empty(n, dtype=np.float32)
+    _, nxt, flip = pair
     if not nxt:  # the finish: nothing goes on
-        kernels.entry_backup(cols["code"], cols["steps"], np.full((n, table.n_goals, 4), -1, dtype=np.int32),
-                             np.zeros((n, table.n_goals, 4), dtype=np.float32), np.zeros(1, dtype=np.float32),
+        kernels.entry_backup(cols["code"], cols["steps"], np.full((n, g, 4), -1, dtype=np.int32),
+                             np.zeros((n, g, 4), dtype=np.float32), np.zeros(1, dtype=np.float32),
                              float(failure_cost), out)
         return torch.from_numpy(out)
-    pair = (table.context, nxt)
     if pair not in corners:
-        grid, g = table.next_set.grid, table.n_goals
+        grid = table.next_set.grid
         rows, weights = np.empty((n, g, 4), dtype=np.int32), np.empty((n, g, 4), dtype=np.float32)
         kernels.entry_corners(cols["code"], cols["next_key"], cols["next_offset"],
                               np.asarray(grid.spacing[:2], dtype=np.float64), np.asarray(grid.size, dtype=np.int64),
-                              ev.row_of(nxt).numpy(), ev.values.shape[1] - 1, rows, weights)
+                              ev.row_of(nxt, flip).numpy(), ev.values.shape[1] - 1, rows, weights)
         corners[pair] = (rows, weights)
     rows, weights = corners[pair]
     kernels.entry_backup(cols["code"], cols["steps"], rows, weights, ev.values[k + 1].contiguous().numpy(),

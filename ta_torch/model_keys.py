@@ -32,8 +32,8 @@ def snap(local: torch.Tensor, grid: UniformGrid, cells: int = 1) -> tuple[torch.
 
 
 def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every snapped state a car can enter a tile with, every grid corner of such a state, and the start state:
-    ``(n, 4)`` states, ``(n,)`` keys.
+    """Every snapped state a car can enter a tile with, every grid corner of such a state, and the start state with
+    its corners: ``(n, 4)`` states, ``(n,)`` keys.
 
     A car that crossed the previous exit edge this step, with heading ``h`` and speed ``v`` after the step,
     is at most ``v cos h`` past it: its nearest node lies at most half a cell beyond that, and the corners it is
@@ -44,9 +44,22 @@ def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.T
     reach = v * torch.cos(h) + cells * grid.spacing[0] + 1e-9
     band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() <= math.pi / 2 + 1e-9) & (v > grid.spacing[3] / 2)
     start = torch.tensor([[START_X, 0.0, 0.0, 0.0]], dtype=nodes.dtype)
-    local, key = snap(torch.cat([nodes[band], start]), grid, cells)
+    start_corners = nodes.index_select(0, grid.locate(start).index.reshape(-1))  # the start state's own corners
+    local, key = snap(torch.cat([nodes[band], start, start_corners]), grid, cells)
     key, first = first_of_each(key)
     return local[first], key
+
+
+def mirror_nodes(grid: UniformGrid) -> torch.Tensor:
+    """``(M,)`` long: the node of every grid node's mirror image across the lane's centre line, ``(x, -y, -h, v)``, on
+    a tile grid symmetric about ``y = 0`` and ``h = 0`` (``low`` -0.5 m and -pi, ``dy`` dividing 0.5 m)."""
+    n = torch.arange(grid.n_nodes)
+    sizes = grid.size
+    v = n % sizes[3]
+    h = torch.div(n, sizes[3], rounding_mode="floor") % sizes[2]
+    iy = torch.div(n, sizes[3] * sizes[2], rounding_mode="floor") % sizes[1]
+    ix = torch.div(n, sizes[3] * sizes[2] * sizes[1], rounding_mode="floor")
+    return ((ix * sizes[1] + (sizes[1] - 1 - iy)) * sizes[2] + (sizes[2] - h) % sizes[2]) * sizes[3] + v
 
 
 class Rows:

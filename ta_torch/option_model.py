@@ -81,6 +81,14 @@ def tile_context(tiles: str, k: int) -> str:
     return pair.translate(_SWAP) if pair[0] == "R" else pair
 
 
+def next_mirrored(tiles: str, k: int) -> bool:
+    """Whether tile ``k``'s context table holds its end states in the next tile's frame mirrored: a right turn
+    followed by a straight is read from the mirrored context (``RS`` from ``LS``), where the next straight's frame
+    is not mirrored with it, so the real end state is ``(x, -y, -h, v)`` of the table's. (A right turn followed by a
+    turn is mirrored with it, and the two mirrorings cancel.)"""
+    return tiles[k] == "R" and k + 1 < len(tiles) and tiles[k + 1] == "S"
+
+
 def track_contexts(tiles: str) -> list[str]:
     """The distinct contexts of a track's tiles, in ``CONTEXTS`` order."""
     used = {tile_context(tiles, k) for k in range(len(tiles))}
@@ -184,7 +192,8 @@ class ContextModel:
 
     def lookup(self, local: torch.Tensor, key: torch.Tensor) -> dict[str, torch.Tensor]:
         """Outcomes from snapped option-frame states ``(n, 4)`` with keys ``(n,)``: ``finished, failed,
-        skipped, cell, steps, next_key (n, G)`` (``next_key``: the next tile's grid node nearest the end state, long) and
+        skipped, cell, steps, next_key (n, G)`` (``next_key``: the next tile's grid node nearest the end state, long)
+        and
         ``pos (n,)``, the rows of the entries (``next_states`` gives the end states themselves)."""
         pos, found = self.outcomes.find(key)
         if not bool(found.all()):
@@ -445,6 +454,7 @@ __all__ = [
     "build_tables",
     "going_on",
     "model_dir",
+    "next_mirrored",
     "obtain_model",
     "tile_context",
     "track_contexts",

@@ -43,9 +43,14 @@ class AbstractPolicy:
 
     def parts(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(V_g(f_k(s)), C(k, c, g))`` of every option for cars entering ``tile`` through ``cell``, each ``(N, G)``;
-        with entry values, ``(steps_g, onward_k)`` interpolated at the state (``EntryValues.parts``; ``cell`` unused)."""
+        with entry values, ``(steps_g, onward_k)`` interpolated at the state (``EntryValues.parts``; ``cell`` unused).
+        A car away from every entry node (re-deciding inside a tile after a cut-off) scores its options' true costs
+        ``V_g(s)`` plus ``failure_cost``: the option that leaves the tile soonest."""
         if self.entry is not None:
-            return self.entry.parts(self.executor.frames.to_local(state, tile), tile, self.executor.library)
+            steps, onward, known = self.entry.parts(self.executor.frames.to_local(state, tile), tile)
+            if not bool(known.all()):  # re-deciding inside a tile, away from every entry node: the true costs
+                steps = torch.where(known[:, None], steps, self.executor.true_costs(state, tile))
+            return steps, onward
         return self.executor.true_costs(state, tile), self.completion[tile, cell]
 
     def scores(self, state: torch.Tensor, tile: torch.Tensor, cell: torch.Tensor) -> torch.Tensor:
@@ -66,7 +71,8 @@ class Decisions(NamedTuple):
         step: the car's step when it decided (0: the start state).
         tile, cell: the abstract state ``(k, c)``.
         option: the option chosen, ``g``.
-        predicted_steps: its true cost ``V_g(f_k(s))`` at the state it was chosen in.
+        predicted_steps: its true cost ``V_g(f_k(s))`` at the state it was chosen in (with entry values, the steps
+            the option model recorded from the state's corners, interpolated).
         predicted_completion: ``C(k, c, g)``, the predicted cost from its end to the finish.
         steps: the steps it then took, to the next decision of the car (or to the controller's last step).
         cut_off: it was cut off at the step limit (the car's next decision was a re-decision in the same tile).
@@ -272,20 +278,21 @@ class HRLController:
             self.failed[self.failed.all(1)] = False  # every option failed here: let them all try again
             self.cutoffs += int(stuck.sum())
         decide = entering | stuck
-        if bool(decide.any()):
-            cost, completion = self.policy.parts(state, tile, self.cell)
+        if bool(decide.any()):  # only the deciding cars are scored
+            idx = decide.nonzero().flatten()
+            at, in_tile = state.index_select(0, idx), tile.index_select(0, idx)
+            cost, completion = self.policy.parts(at, in_tile, self.cell.index_select(0, idx))
             scores = cost + completion  # AbstractPolicy.scores, its parts kept for the record
             if self.settings.lookahead > 0:
-                idx, st = decide.nonzero().flatten(), self.settings
-                scores = scores.index_copy(0, idx, lookahead_scores(
-                    self.policy, state.index_select(0, idx), tile.index_select(0, idx), st.lookahead, st.expand,
-                    st.slack, self.option_step_limit, self.failure_cost))
-            chosen = choose(scores.masked_fill(self.failed, float("inf")), self.preference.index_select(0, tile),
-                            self.tie.index_select(0, tile))
-            self.goal = torch.where(decide, chosen, self.goal)
-            self.age = torch.where(decide, 0, self.age)
+                st = self.settings
+                scores = lookahead_scores(self.policy, at, in_tile, st.lookahead, st.expand, st.slack,
+                                          self.option_step_limit, self.failure_cost)
+            chosen = choose(scores.masked_fill(self.failed.index_select(0, idx), float("inf")),
+                            self.preference.index_select(0, in_tile), self.tie.index_select(0, in_tile))
+            self.goal = self.goal.index_copy(0, idx, chosen)  # distinct cars
+            self.age = self.age.index_fill(0, idx, 0)
             self.goals.append(int(self.goal[0]))
-            self._record(decide.nonzero().flatten(), tile, cost, completion, stuck)
+            self._record(idx, tile, cost, completion, stuck)
         self.tile = tile.clone()
         self.age = self.age + 1
         self.t += 1
@@ -293,10 +300,11 @@ class HRLController:
 
     def _record(self, car: torch.Tensor, tile: torch.Tensor, cost: torch.Tensor, completion: torch.Tensor,
                 stuck: torch.Tensor) -> None:
+        """Record the decisions of cars ``car (D,)``; ``cost``, ``completion``: their ``parts``, ``(D, G)``."""
         goal = self.goal.index_select(0, car)[:, None]
         self._records.append((car, torch.full_like(car, self.t), tile.index_select(0, car),
-                              self.cell.index_select(0, car), goal[:, 0], cost.index_select(0, car).gather(1, goal)[:, 0],
-                              completion.index_select(0, car).gather(1, goal)[:, 0], stuck.index_select(0, car)))
+                              self.cell.index_select(0, car), goal[:, 0], cost.gather(1, goal)[:, 0],
+                              completion.gather(1, goal)[:, 0], stuck.index_select(0, car)))
 
     def decisions(self) -> Decisions:
         """Every decision since ``reset``, grouped by car and in time order within each (``Decisions``)."""

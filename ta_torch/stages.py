@@ -191,7 +191,6 @@ class AbstractRun:
     wall_s: float
     model_info: dict | None = None
     read_s: dict = field(default_factory=dict)
-    controller_cpu_s: float = 0.0
     warm_up_s: float = 0.0
 
 
@@ -217,7 +216,7 @@ def learn_abstract(track: Track, library: OptionLibrary, abstract: AbstractLearn
     policy = result.policy
     check_finite("abstract", policy.completion if policy.entry is None else policy.entry.finite_values())
     return AbstractRun(track, library, abstract, result, times["cpu_s"], times["wall_s"], model_info, read_s,
-                       warm_up_s)
+                       warm_up_s=warm_up_s)
 
 
 @dataclass

@@ -16,9 +16,18 @@ from ta_torch.abstract import AbstractDP
 from ta_torch.abstract.base import AbstractError
 from ta_torch.entry_values import solve_entry_values
 from ta_torch.evaluate import drive
-from ta_torch.executor import run_options
-from ta_torch.model_keys import decode_state, entry_band
-from ta_torch.option_model import FINISHED, GOING, ModelSettings, build_tables, tile_context, track_contexts
+from ta_torch.executor import OptionExecutor, run_options
+from ta_torch.frames import TrackFrames
+from ta_torch.model_keys import decode_state, entry_band, mirror_nodes, snap
+from ta_torch.option_model import (
+    FINISHED,
+    GOING,
+    ModelSettings,
+    build_tables,
+    next_mirrored,
+    tile_context,
+    track_contexts,
+)
 from ta_torch.policy import ControllerSettings, HRLController
 from ta_torch.sim import start_states
 from ta_torch.track import make_track
@@ -41,9 +50,9 @@ def _tables(tiles: str, thin: str | None = None, settings: ModelSettings | None 
     return library, tables
 
 
-def _reference_value(tables, names, values, k, row) -> float:
-    """``W_k`` at one row, from its definition: a loop over the options, each landing interpolated by
-    ``grid.locate`` over the next table's rows (``values[k + 1]`` keyed by node)."""
+def _reference_value(tables, names, values, k, row, mirrored=False) -> float:
+    """``W_k`` at one row, from its definition: a loop over the options, each landing (mirrored: ``(x, -y, -h, v)``)
+    interpolated by ``grid.locate`` over the next table's rows (``values[k + 1]`` keyed by node)."""
     table = tables[names[k]]
     best = math.inf
     for g in range(table.n_goals):
@@ -57,6 +66,8 @@ def _reference_value(tables, names, values, k, row) -> float:
             grid = table.next_set.grid
             key = table.outcomes.columns["next_key"][row, g].reshape(1)
             end = decode_state(key, table.outcomes.columns["next_offset"][row, g].reshape(1, 2), grid)
+            if mirrored:
+                end[:, 1:3] = -end[:, 1:3]
             corners = grid.locate(end)
             nxt = tables[names[k + 1]]
             num = den = 0.0
@@ -69,16 +80,17 @@ def _reference_value(tables, names, values, k, row) -> float:
     return best
 
 
+@pytest.mark.parametrize("tiles", ["SLS", "SRS"])
 @pytest.mark.parametrize("compiled", [True, False])
-def test_backward_pass_equals_the_backup_from_its_definition(compiled):
-    """On SLS (contexts SL, LS, SF; SF's table holds every other entry node only; options cut off early), rows drawn at random in every tile
-    and the rows where an option failed or was not run: ``W_k`` equals the plain-Python backup of the stored outcomes
-    with the reference's own ``W_{k+1}`` values, within float rounding; the compiled kernel and the torch path alike.
-    Off-by-a-tile (reading ``W_k`` for ``W_{k+1}``), a missing failure cost, or weights of corners outside the table
-    all change these values."""
+def test_backward_pass_equals_the_backup_from_its_definition(compiled, tiles):
+    """On SLS and SRS (contexts SL or SR, LS, SF; SF's table holds every other entry node only; options cut off
+    early; SRS's right turn reads the mirrored table LS, whose end states are mirrored in the next straight), rows
+    drawn at random in every tile and the rows where an option failed or was not run: ``W_k`` equals the plain-Python
+    backup of the stored outcomes with the reference's own ``W_{k+1}`` values, within float rounding; the compiled
+    kernel and the torch path alike. Off-by-a-tile (reading ``W_k`` for ``W_{k+1}``), a missing failure cost, weights
+    of corners outside the table, or an unmirrored landing after a right turn all change these values."""
     if compiled and not fused.available():
         pytest.skip("numba is not available")
-    tiles = "SLS"
     # options cut off as soon as they take longer than their true cost predicts, and not run beyond 6 steps
     _library, tables = _tables(tiles, thin="SF", settings=ModelSettings(option_step_limit=6, stuck_slack=0))
     track = make_track(tiles, closed=False)
@@ -101,11 +113,38 @@ def test_backward_pass_equals_the_backup_from_its_definition(compiled):
         not_going = torch.nonzero(((code != GOING) & (code != FINISHED)).any(1)).flatten()[:10]
         read_failures += len(not_going)
         rows = torch.cat([torch.randperm(len(table.outcomes), generator=gen)[:25], not_going]).tolist()
-        want = [_reference_value(tables, names, {k + 1: by_node}, k, r) for r in rows]
+        want = [_reference_value(tables, names, {k + 1: by_node}, k, r, tiles[k:k + 2] == "RS") for r in rows]
         got = ev.values[k, rows].tolist()
         assert got == pytest.approx(want, rel=1e-5, abs=1e-3)
     assert read_failures > 0  # the failure cost is read
     assert torch.isnan(ev.values[:, -1]).all()
+
+
+def test_a_right_turn_into_a_straight_lands_where_the_mirrored_table_says_mirrored():
+    """On SRS, options run on the track itself from entry nodes of the right turn end in the straight at the mirror
+    image ``(x, -y, -h, v)`` of the end state that the turn's table (the mirrored context LS) stores; ``mirror_nodes``
+    maps its nearest node to theirs."""
+    library, tables = _tables("SRS")
+    track = make_track("SRS", closed=False)
+    assert [next_mirrored("SRS", k) for k in range(3)] == [False, True, False]
+    table, frames = tables[tile_context("SRS", 1)], TrackFrames(track)
+    ex = OptionExecutor(library, frames)
+    rows = torch.arange(0, len(table.outcomes), 97)
+    code = table.outcomes.columns["code"][rows]
+    row, goal = (code == GOING).nonzero().unbind(1)
+    row = rows[row]
+    node = decode_state(table.outcomes.keys[row], torch.zeros(len(row), 2), table.grid)
+    tile = torch.ones(len(row), dtype=torch.long)
+    ran = run_options(ex, frames.to_world(node, tile), tile, goal, 100)
+    assert bool((ran.tile == 2).all())
+    real = frames.to_local(ran.state, ran.tile)
+    stored = table.next_states(row)[torch.arange(len(row)), goal]
+    assert torch.allclose(real[:, 0], stored[:, 0], atol=1e-6) and torch.allclose(real[:, 1], -stored[:, 1], atol=1e-6)
+    heading = torch.remainder(real[:, 2] + stored[:, 2] + math.pi, 2 * math.pi) - math.pi
+    assert torch.allclose(heading, torch.zeros_like(heading), atol=1e-6)
+    grid = table.next_set.grid
+    _, real_node = snap(real, grid)
+    assert torch.equal(mirror_nodes(grid)[table.outcomes.columns["next_key"][row, goal].long()], real_node)
 
 
 def test_compiled_and_torch_backups_agree_on_every_row():
@@ -123,14 +162,15 @@ def test_scores_at_a_node_are_its_row_and_between_nodes_the_weighted_mean():
     """``EntryValues.parts`` at a node's own state is that row's (steps, onward); at a state between nodes it is the
     ``grid.locate`` weighted mean of its corners' rows (every corner in the band here)."""
     tiles = "SLS"
-    library, tables = _tables(tiles)
+    _, tables = _tables(tiles)
     track = make_track(tiles, closed=False)
     ev = solve_entry_values(track, tables, FAILURE)
     table = tables[ev.context[1]]
     grid = table.grid
     row = int(torch.nonzero(ev.values[1, :len(table.outcomes)] < 100).flatten()[0])
     node_state = decode_state(table.outcomes.keys[row:row + 1], torch.zeros(1, 2), grid)
-    steps, onward = ev.parts(node_state, torch.tensor([1]), library)
+    steps, onward, known = ev.parts(node_state, torch.tensor([1]))
+    assert bool(known.all())
     assert float((steps + onward).amin()) == pytest.approx(float(ev.values[1, row]), abs=1e-3)
     between = node_state.clone()
     between[:, 0] += 0.3 * grid.spacing[0]
@@ -138,10 +178,10 @@ def test_scores_at_a_node_are_its_row_and_between_nodes_the_weighted_mean():
     corners = grid.locate(between)
     rows, found = table.outcomes.find(corners.index[0])
     assert bool(found.all())
-    parts = [ev.parts(decode_state(table.outcomes.keys[r:r + 1], torch.zeros(1, 2), grid), torch.tensor([1]), library)
+    parts = [ev.parts(decode_state(table.outcomes.keys[r:r + 1], torch.zeros(1, 2), grid), torch.tensor([1]))[:2]
              for r in rows.tolist()]
     want = sum(w * (s + o) for w, (s, o) in zip(corners.weight[0].tolist(), parts))
-    got = sum(ev.parts(between, torch.tensor([1]), library))
+    got = sum(ev.parts(between, torch.tensor([1]))[:2])
     assert torch.allclose(got, want, atol=1e-3)
 
 

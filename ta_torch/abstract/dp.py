@@ -128,9 +128,9 @@ class AbstractDP:
             return self._learn(track, library, log, dict(model or {}))
 
     def _learn_entry(self, track: Track, library: OptionLibrary, contexts: dict[str, ContextModel]) -> AbstractResult:
-        for name in track_contexts(track.tiles):  # tables the app did not hand over are built here, in memory
-            if name not in contexts:
-                contexts.update({c: t for c, (t, _) in build_tables(library, self.outcome_settings, [name]).items()})
+        missing = [name for name in track_contexts(track.tiles) if name not in contexts]
+        if missing:  # tables the app did not hand over are built here, in memory (one shared run per tile type)
+            contexts.update({c: t for c, (t, _) in build_tables(library, self.outcome_settings, missing).items()})
         values = solve_entry_values(track, contexts, self.failure_cost)
         stats = {"entry_rows": {name: len(values.tables[name].outcomes) for name in sorted(values.tables)},
                  "contexts": sorted(values.tables)}

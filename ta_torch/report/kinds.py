@@ -102,7 +102,7 @@ def hrl_table(rows: list[Row]) -> Table:
              "(abstract-stage CPU s + lap CPU s). ")
     note += "The option library is learned once and reused "
     note += "by every track: its time is not in the abstract stage. "
-    if any(r.method == "dp" for r in rows):
+    if any(r.method.startswith("dp") and not r.method.startswith("dp_simulated") for r in rows):
         note += ("Neither is the DP's option model (every option's outcome from every entry node of each tile "
                  "context, built once per library) in the abstract stage of `DP, stored option model`; `DP, options "
                  "simulated per run` pays for its option runs in every run. ")
