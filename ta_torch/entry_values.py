@@ -79,6 +79,8 @@ class EntryValues:
         failure_cost: the cost of an option that was cut off or could not finish in time.
         mirrored: ``(K,)`` whether tile ``k``'s table holds its end states mirrored (``next_mirrored``).
         n_rows: the rows of each table these values cover (a table may grow later; its new rows are not read).
+        names, context_id: the contexts in order and each tile's index among them; landing_groups, landing_group:
+            the distinct (successor's context, mirrored) of the tiles and each tile's index among them.
     """
 
     tables: dict[str, ContextModel]
@@ -87,10 +89,22 @@ class EntryValues:
     failure_cost: float
     mirrored: list[bool]
     n_rows: dict[str, int] = field(default_factory=dict)
+    names: list[str] = field(init=False)
+    context_id: torch.Tensor = field(init=False, repr=False)
+    landing_groups: list[tuple[str, bool]] = field(init=False)
+    landing_group: torch.Tensor = field(init=False, repr=False)
     _row_of: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
     _mirror: dict[str, torch.Tensor] = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
+        # per tile: its context's index in ``names``, and the index in ``landing_groups`` of (its successor's
+        # context, whether its end states are mirrored): the groups the batched reads loop over
+        self.names = sorted(self.tables)
+        self.context_id = torch.tensor([self.names.index(c) for c in self.context])
+        following = [(self.context[k + 1] if k + 1 < len(self.context) else "", self.mirrored[k])
+                     for k in range(len(self.context))]
+        self.landing_groups = sorted(set(following))
+        self.landing_group = torch.tensor([self.landing_groups.index(f) for f in following])
         for name, table in self.tables.items():  # every map fixed now: rows a table gains later are not read
             self.n_rows.setdefault(name, len(table.outcomes))
             rows = torch.full((table.grid.n_nodes + 1,), self.values.shape[1] - 1, dtype=torch.long)
@@ -130,11 +144,10 @@ class EntryValues:
             # the next tiles of these cars may be of several contexts, their end states mirrored or not: a loop over
             # (context, mirrored), batched over cars
             rows = torch.empty_like(land.node.index_select(0, going))
-            names = [self.context[k + 1] if k + 1 < len(self.context) else "" for k in range(len(self.context))]
-            groups = sorted({(names[int(k)], self.mirrored[int(k)]) for k in torch.unique(here)})
-            for name, flip in groups:
-                in_group = torch.tensor([(n, m) == (name, flip) for n, m in zip(names, self.mirrored)])
-                of = in_group.index_select(0, here).nonzero().flatten()
+            group = self.landing_group.index_select(0, here)
+            for gid in torch.unique(group).tolist():
+                name, flip = self.landing_groups[gid]
+                of = (group == gid).nonzero().flatten()
                 nodes = land.node.index_select(0, going[of])
                 rows[of] = self.row_of(name, flip).index_select(0, nodes.reshape(-1)).view(nodes.shape)  # distinct cars
             flat = (nxt[:, None] * width + rows).reshape(-1)
@@ -151,9 +164,10 @@ class EntryValues:
         n, g = local.shape[0], self.n_goals
         steps, onward = torch.empty(n, g), torch.empty(n, g)
         known = torch.empty(n, dtype=torch.bool)
-        names = self.context
-        for name in sorted({names[int(k)] for k in torch.unique(tile)}):  # a loop over contexts, batched over cars
-            of = torch.tensor([c == name for c in names]).index_select(0, tile).nonzero().flatten()
+        context = self.context_id.index_select(0, tile)
+        for cid in torch.unique(context).tolist():  # a loop over contexts, batched over cars
+            name = self.names[cid]
+            of = (context == cid).nonzero().flatten()
             table = self.tables[name]
             corners = table.grid.locate(local.index_select(0, of))
             rows = self.row_of(name).index_select(0, corners.index.reshape(-1))  # (m * C,)
