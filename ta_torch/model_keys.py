@@ -31,9 +31,9 @@ def snap(local: torch.Tensor, grid: UniformGrid, cells: int = 1) -> tuple[torch.
     return snapped, key
 
 
-def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Every snapped state a car can enter a tile with, every grid corner of such a state, and the start state with
-    its corners: ``(n, 4)`` states, ``(n,)`` keys.
+def entry_band(grid: UniformGrid, cells: int = 1, corners: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every snapped state a car can enter a tile with, every grid corner of such a state (``corners``), and the
+    start state with its corners: ``(n, 4)`` states, ``(n,)`` keys.
 
     A car that crossed the previous exit edge this step, with heading ``h`` and speed ``v`` after the step,
     is at most ``v cos h`` past it: its nearest node lies at most half a cell beyond that, and the corners it is
@@ -41,7 +41,7 @@ def entry_band(grid: UniformGrid, cells: int = 1) -> tuple[torch.Tensor, torch.T
     """
     nodes = grid.node_coords()
     x, y, h, v = nodes.unbind(1)
-    reach = v * torch.cos(h) + cells * grid.spacing[0] + 1e-9
+    reach = v * torch.cos(h) + cells * grid.spacing[0] * (1.0 if corners else 0.5) + 1e-9
     band = (x <= reach) & (y.abs() <= 0.5 + 1e-9) & (h.abs() <= math.pi / 2 + 1e-9) & (v > grid.spacing[3] / 2)
     start = torch.tensor([[START_X, 0.0, 0.0, 0.0]], dtype=nodes.dtype)
     start_corners = nodes.index_select(0, grid.locate(start).index.reshape(-1))  # the start state's own corners

@@ -27,8 +27,8 @@ LEARNERS = {
     "value_iteration": ["low_level=value_iteration", "low_level.max_sweeps=60"],
 }
 # timings (and their ratio), where files went, the files' sizes (their metadata record the timings), memory peaks
-VOLATILE = {"cpu_s", "wall_s", "speedup", "path", "dir", "bytes", "drive_cpu_s", "car_steps_per_s", "warm_up_s",
-            "peak_rss_mib", "rss_before_mib"}
+VOLATILE = {"cpu_s", "wall_s", "speedup", "speedup_end_to_end", "path", "dir", "bytes", "drive_cpu_s",
+            "controller_cpu_s", "car_steps_per_s", "warm_up_s", "peak_rss_mib", "rss_before_mib"}
 
 
 @pytest.fixture(autouse=True)

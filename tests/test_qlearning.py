@@ -172,7 +172,7 @@ def test_exploring_start_sweeps_reach_value_iterations_true_costs_where_the_opti
     settings = {"starts": "nodes", "sweeps": 12, "rollout_len": 1, "alpha": 1.0, "bootstrap": "nodes"}
     learned = QLearning(n_cars=2048, seed=0, options=settings).learn(domain, true_values=True)
     exact = ValueIteration(tol=1e-5).learn(domain, true_values=True)
-    local, _ = entry_band(domain.grid)
+    local, _ = entry_band(domain.grid, corners=False)  # the nodes entry states snap to
     g = domain.n_goals
     start, goal = local.repeat_interleave(g, 0), torch.arange(g).repeat(len(local))
     states, run, steps = _greedy_runs(domain, learned.q, start, goal)
