@@ -33,8 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+import ta_torch.fused as fused
 import ta_torch.fused_kernels as kernels
-from ta_torch import fused
 from ta_torch.model_keys import decode_corners, mirror_nodes
 from ta_torch.option_model import FINISHED, GOING, ContextModel, OptionModelError, next_mirrored, tile_context
 from ta_torch.track import Track
