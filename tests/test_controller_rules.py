@@ -127,6 +127,12 @@ def reference_scores(policy, s, k, depth, expand, slack, step_limit, failure_cos
     return out
 
 
+def reference_table(policy, s, k, depth, expand, slack, step_limit, failure_cost, tally=None) -> torch.Tensor:
+    """``(N, G)`` float64: ``reference_scores`` of every car ``s[i]`` in tile ``k[i]``."""
+    return torch.tensor([reference_scores(policy, s[i], int(k[i]), depth, expand, slack, step_limit, failure_cost,
+                                          tally) for i in range(len(k))], dtype=torch.float64)
+
+
 def _count(tally, key):
     if tally is not None:
         tally[key] = tally.get(key, 0) + 1
@@ -149,8 +155,7 @@ def test_lookahead_scores_match_a_reference_run_of_each_option(depth, expand, sl
     got = lookahead_scores(policy, s, k, depth, expand, slack, step_limit, failure_cost)
     assert got.shape == (n, 3)
     tally: dict = {}
-    want = torch.tensor([reference_scores(policy, s[i], int(k[i]), depth, expand, slack, step_limit, failure_cost,
-                                          tally) for i in range(n)], dtype=torch.float64)
+    want = reference_table(policy, s, k, depth, expand, slack, step_limit, failure_cost, tally)
     assert torch.equal(torch.isinf(got), torch.isinf(want))
     finite = torch.isfinite(want)
     assert torch.allclose(got[finite].double(), want[finite], atol=1e-3), (got, want)
@@ -170,8 +175,7 @@ def test_lookahead_scores_cut_off_at_the_step_limit():
     s, k = states(ex, 30, seed=4)
     got = lookahead_scores(policy, s, k, 1, 8, 50, 3, 700.0)
     tally: dict = {}
-    want = torch.tensor([reference_scores(policy, s[i], int(k[i]), 1, 8, 50, 3, 700.0, tally) for i in range(30)],
-                        dtype=torch.float64)
+    want = reference_table(policy, s, k, 1, 8, 50, 3, 700.0, tally)
     assert {"cut off at step_limit", "not run", "went on"} <= set(tally), tally
     finite = torch.isfinite(want)
     assert torch.equal(finite, torch.isfinite(got)) and torch.allclose(got[finite].double(), want[finite], atol=1e-3)
@@ -197,8 +201,7 @@ def test_an_option_whose_true_cost_is_the_step_limit_is_not_run():
     got = lookahead_scores(policy, s, k, 1, 8, 5, 3, 100.0)
     exact = ex.true_costs(s, k) == torch.tensor([3.0, 2.0])  # (cars by the walls read some uncovered nodes)
     assert bool(torch.isinf(got[exact[:, 0], 0]).all()) and bool(torch.isfinite(got[exact[:, 1], 1]).all())
-    want = torch.tensor([reference_scores(policy, s[i], int(k[i]), 1, 8, 5, 3, 100.0) for i in range(20)],
-                        dtype=torch.float64)
+    want = reference_table(policy, s, k, 1, 8, 5, 3, 100.0)
     assert torch.equal(torch.isinf(got), torch.isinf(want))
     finite = torch.isfinite(want)
     assert torch.allclose(got[finite].double(), want[finite], atol=1e-3)
@@ -219,8 +222,7 @@ def test_lookahead_scores_three_tiles_ahead_with_learned_options():
     s, k = states(ex, 12, seed=1)
     got = lookahead_scores(policy, s, k, 3, 1, 2, 30, 500.0)
     tally: dict = {}
-    want = torch.tensor([reference_scores(policy, s[i], int(k[i]), 3, 1, 2, 30, 500.0, tally) for i in range(12)],
-                        dtype=torch.float64)
+    want = reference_table(policy, s, k, 3, 1, 2, 30, 500.0, tally)
     assert {"went on", "finished", "expanded", "cut off after slack"} <= set(tally), tally
     assert torch.allclose(got.double(), want, atol=1e-3), (got, want)
     assert not torch.equal(got, lookahead_scores(policy, s, k, 2, 1, 2, 30, 500.0))
@@ -446,8 +448,7 @@ def test_controller_lookahead_chooses_by_the_reference_scores():
     s, k = states(ex, 24, seed=5)
 
     def reference(depth, expand, limit, failure_cost):
-        return torch.tensor([reference_scores(policy, s[i], int(k[i]), depth, expand, 1, limit, failure_cost)
-                             for i in range(len(k))], dtype=torch.float64)
+        return reference_table(policy, s, k, depth, expand, 1, limit, failure_cost)
 
     for depth, expand, limit, failure_cost in ((1, 8, 4, 3.0), (2, 1, 5, 300.0)):
         settings = ControllerSettings(lookahead=depth, expand=expand, slack=1, centre_tie=0.0, cruise_tie=0.0)
