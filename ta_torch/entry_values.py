@@ -244,7 +244,7 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
         r, g = ev.n_rows[name], table.n_goals
         nxt = names[k + 1] if k + 1 < track.n_tiles else ""
         pair = (name, nxt, ev.mirrored[k])
-        if compiled:
+        if compiled and nxt:  # the finish (nothing goes on) is the torch path's base alone
             ev.values[k, :r] = _backup_compiled(ev, table, pair, k, failure_cost, pairs)
             continue
         if pair not in pairs:
@@ -261,17 +261,12 @@ def solve_entry_values(track: Track, tables: dict[str, ContextModel], failure_co
 def _backup_compiled(ev: EntryValues, table: ContextModel, pair: tuple[str, str, bool], k: int, failure_cost: float,
                      corners: dict) -> torch.Tensor:
     """``(R,)`` ``W_k`` of tile ``k`` by ``fused_kernels.entry_backup`` (numba); ``pair``: (its context, the next
-    tile's or ``""``, whether its end states are mirrored); ``corners``: the end states' corners in the next table by
-    pair (``fused_kernels.entry_corners``), filled on first use."""
+    tile's, whether its end states are mirrored); ``corners``: the end states' corners in the next table by pair
+    (``fused_kernels.entry_corners``), filled on first use."""
     n, g = ev.n_rows[table.context], table.n_goals
     cols = {c: table.outcomes.columns[c][:n].contiguous().numpy() for c in ("code", "steps", "next_key", "next_offset")}
     out = np.empty(n, dtype=np.float32)
     _, nxt, flip = pair
-    if not nxt:  # the finish: nothing goes on
-        kernels.entry_backup(cols["code"], cols["steps"], np.full((n, g, 4), -1, dtype=np.int32),
-                             np.zeros((n, g, 4), dtype=np.float32), np.zeros(1, dtype=np.float32),
-                             float(failure_cost), out)
-        return torch.from_numpy(out)
     if pair not in corners:
         grid = table.next_set.grid
         rows, weights = np.empty((n, g, 4), dtype=np.int32), np.empty((n, g, 4), dtype=np.float32)
