@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ta_torch.evaluate import regret, speedup, speedup_end_to_end
+from ta_torch.policy import ControllerSettings
 from ta_torch.random_tracks import closes
 from ta_torch.track import STANDARD_TRACKS
 
@@ -106,9 +107,11 @@ class Job:
 
 
 def is_argmin(controller: dict) -> bool:
-    """Whether a run's ``controller`` settings are the plain argmin: no look-ahead, no ties."""
-    return (controller.get("lookahead") == 0 and not controller.get("centre_tie", 0.25)
-            and not controller.get("cruise_tie", 1.0))
+    """Whether a run's ``controller`` settings (a missing key: its default) are the plain argmin,
+    ``ControllerSettings.argmin()``: no look-ahead, no ties."""
+    default, plain = ControllerSettings(), ControllerSettings.argmin()
+    return all(controller.get(key, getattr(default, key)) == getattr(plain, key)
+               for key in ("lookahead", "centre_tie", "cruise_tie"))
 
 
 def method_label(method: str) -> str:
