@@ -228,8 +228,8 @@ class HRLLap(Lap):
         options: the option chosen at each decision, in order; cutoffs: how many options were cut off.
         cpu_s: the lap's CPU seconds (the simulator's steps and the controller's); controller_cpu_s: the
             controller's own (``HRLController.cpu_s``: its choices, look-ahead included, and the options' greedy
-            actions); read_s: reading (checking,
-            decompressing) the options' tables it drives with, before the lap is timed (``timed``'s dict).
+            actions); read_s: reading (checking, decompressing) the options' tables it drives with, before the lap
+            is timed (``timed``'s dict).
     """
 
     decisions: Decisions | None = None

@@ -132,8 +132,7 @@ class AbstractDP:
         if missing:  # tables the app did not hand over are built here, in memory (one shared run per tile type)
             contexts.update({c: t for c, (t, _) in build_tables(library, self.outcome_settings, missing).items()})
         values = solve_entry_values(track, contexts, self.failure_cost)
-        stats = {"entry_rows": {name: len(values.tables[name].outcomes) for name in sorted(values.tables)},
-                 "contexts": sorted(values.tables)}
+        stats = {"entry_rows": dict(sorted(values.n_rows.items())), "contexts": values.names}
         return AbstractResult(AbstractPolicy(None, OptionExecutor(library, TrackFrames(track)), values), stats)
 
     def _learn(self, track: Track, library: OptionLibrary, log, contexts: dict[str, ContextModel]) -> AbstractResult:
